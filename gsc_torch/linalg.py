@@ -1,0 +1,102 @@
+"""One safe Cholesky for the whole package, and the few factor-based helpers built on it.
+
+All factorisations in gsc_torch go through :func:`psd_safe_cholesky`: it calls
+``torch.linalg.cholesky_ex``, and only where that fails it adds jitter to the failing batch
+members, growing tenfold per try (the GPyTorch / linear_operator scheme), warns with
+:class:`~gsc_torch.errors.NumericalWarning` naming what was jittered, and raises
+:class:`~gsc_torch.errors.NotPSDError` if the matrix is still not positive definite.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import torch
+
+from ._validation import describe, first_index
+from .errors import NotPSDError, NumericalWarning
+
+__all__ = ["psd_safe_cholesky", "default_jitter", "block_mahalanobis", "block_half_log_det"]
+
+
+def default_jitter(dtype: torch.dtype) -> float:
+    """Initial jitter: 1e-6 for float32 (and lower precisions), 1e-8 for float64."""
+    return 1e-8 if dtype == torch.float64 else 1e-6
+
+
+def _is_tracing() -> bool:
+    return torch.compiler.is_compiling() or torch.jit.is_tracing()
+
+
+def psd_safe_cholesky(
+    matrix: torch.Tensor,
+    *,
+    name: str = "matrix",
+    batch_ndim: int | None = None,
+    jitter: float | None = None,
+    max_tries: int = 3,
+) -> torch.Tensor:
+    """Lower Cholesky factor of a batch of symmetric PD matrices ``(... x n x n)``.
+
+    Args:
+        matrix: ``(... x n x n)`` symmetric matrices.
+        name: what to call the matrix in warnings and errors (an argument name).
+        batch_ndim: how many leading dimensions are the user's batch (for error messages);
+            defaults to all leading dimensions.
+        jitter: first jitter value (absolute, added to the diagonal); default by dtype.
+        max_tries: jitter attempts, each ten times the previous one.
+
+    Under ``torch.compile`` / ``torch.export`` no data-dependent check can run: the factor is
+    returned as computed (failures surface as NaN). Validate inputs eagerly first in that case.
+    """
+    L, info = torch.linalg.cholesky_ex(matrix)
+    if _is_tracing():
+        return L
+    failed = info > 0
+    if not bool(failed.any()):
+        return L
+    nb = matrix.dim() - 2 if batch_ndim is None else batch_ndim
+    jitter = default_jitter(matrix.dtype) if jitter is None else jitter
+    eye = torch.eye(matrix.shape[-1], dtype=matrix.dtype, device=matrix.device)
+    where = describe(first_index(failed, nb)) if failed.dim() else describe(())
+    for attempt in range(max_tries):
+        value = jitter * (10.0**attempt)
+        shift = torch.where(failed[..., None, None], value * eye, torch.zeros_like(eye))
+        L_try, info_try = torch.linalg.cholesky_ex(matrix + shift)
+        still = info_try > 0
+        if not bool(still.any()):
+            warnings.warn(
+                f"{name} was not numerically positive definite at {where} "
+                f"({int(failed.sum())} matrix(es)); added jitter {value:.1e} to the diagonal",
+                NumericalWarning,
+                stacklevel=3,
+            )
+            return torch.where(failed[..., None, None], L_try, L)
+    bad = describe(first_index(still, nb)) if still.dim() else describe(())
+    raise NotPSDError(
+        f"{name} is not positive definite at {bad}, even after adding jitter "
+        f"{jitter * 10.0 ** (max_tries - 1):.1e}; check that it is a valid covariance"
+    )
+
+
+def block_mahalanobis(diff: torch.Tensor, scale_tril: torch.Tensor) -> torch.Tensor:
+    """Squared Mahalanobis norm summed over independent blocks.
+
+    Args:
+        diff: ``(... x C x n)`` residuals per block.
+        scale_tril: ``(... x C x n x n)`` lower Cholesky factors of the block covariances.
+
+    Returns:
+        ``(...)`` sum over blocks of ``diff_c^T (L_c L_c^T)^{-1} diff_c``.
+    """
+    z = torch.linalg.solve_triangular(scale_tril, diff.unsqueeze(-1), upper=False).squeeze(-1)
+    return z.pow(2).sum((-1, -2))
+
+
+def block_half_log_det(scale_tril: torch.Tensor) -> torch.Tensor:
+    """``(... x C x n x n) -> (...)``: half the log-determinant of the block-diagonal covariance."""
+    return scale_tril.diagonal(dim1=-2, dim2=-1).log().sum((-1, -2))
+
+
+LOG_2PI = math.log(2.0 * math.pi)

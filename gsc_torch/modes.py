@@ -1,0 +1,85 @@
+"""Modes of a Gaussian mixture by batched fixed-point (mean-shift) iteration.
+
+For :math:`p(x) = \\sum_k w_k \\mathcal{N}(x \\mid \\mu_k, \\Sigma_k)` a stationary point satisfies
+:math:`x = \\big(\\sum_k r_k(x) \\Sigma_k^{-1}\\big)^{-1} \\sum_k r_k(x) \\Sigma_k^{-1} \\mu_k` with
+responsibilities :math:`r_k(x) \\propto w_k \\mathcal{N}(x \\mid \\mu_k, \\Sigma_k)`; iterating this map
+from each component mean is the Gaussian mean-shift of Carreira-Perpiñán (2000), which climbs the
+density without step sizes. The paper (Sec. VI) notes the arg max of the joint needs "gradient or
+EM" methods when modes are close; this module is that step, batched and block-structured.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+
+from .linalg import LOG_2PI, block_half_log_det
+from .mixture import GaussianMixture
+
+__all__ = ["ModeSearchResult", "find_modes"]
+
+
+class ModeSearchResult(NamedTuple):
+    """``modes (... x S x D)``, their mixture ``log_prob (... x S)``, and ``iterations`` (int)."""
+
+    modes: torch.Tensor
+    log_prob: torch.Tensor
+    iterations: int
+
+
+def _pairwise_component_log_prob(
+    x: torch.Tensor, mu: torch.Tensor, tril: torch.Tensor, half_logdet: torch.Tensor, D: int
+) -> torch.Tensor:
+    # x: ... S C n ; mu: ... K C n ; tril: ... K C n n  -> ... S K
+    diff = x.unsqueeze(-3) - mu.unsqueeze(-4)
+    z = torch.linalg.solve_triangular(tril.unsqueeze(-5), diff.unsqueeze(-1), upper=False).squeeze(-1)
+    return -0.5 * (z.pow(2).sum((-1, -2)) + D * LOG_2PI) - half_logdet.unsqueeze(-2)
+
+
+def find_modes(
+    mixture: GaussianMixture,
+    starts: torch.Tensor | None = None,
+    *,
+    max_iter: int = 100,
+    tol: float | None = None,
+) -> ModeSearchResult:
+    """Climb to local maxima of ``mixture`` from ``starts``.
+
+    Args:
+        mixture: ``(... x K x D)`` mixture.
+        starts: ``(... x S x D)`` initial points; defaults to the component means (``S = K``).
+        max_iter: iteration cap.
+        tol: stop when every point moves less than ``tol * (1 + |x|)``; default 1e-5 (float32) or
+            1e-9 (float64).
+
+    Returns:
+        :class:`ModeSearchResult`. Differentiable (the iterations are unrolled).
+    """
+    if tol is None:
+        tol = 1e-9 if mixture.dtype == torch.float64 else 1e-5
+    C, D = mixture.num_blocks, mixture.event_size
+    n = D // C
+    mu = mixture.loc_blocks
+    tril = mixture.block_scale_tril
+    half_logdet = block_half_log_det(tril)
+    log_w = mixture.log_weights
+    prec = torch.cholesky_inverse(tril)
+    prec_mu = (prec @ mu.unsqueeze(-1)).squeeze(-1)
+    x = mu if starts is None else starts.reshape(*starts.shape[:-1], C, n)
+    it = 0
+    for it in range(1, max_iter + 1):
+        lp = _pairwise_component_log_prob(x, mu, tril, half_logdet, D) + log_w.unsqueeze(-2)
+        r = torch.softmax(lp, dim=-1)  # ... S K
+        A = torch.einsum("...sk,...kcij->...scij", r, prec)
+        b = torch.einsum("...sk,...kci->...sci", r, prec_mu)
+        LA, _ = torch.linalg.cholesky_ex(A)
+        x_new = torch.cholesky_solve(b.unsqueeze(-1), LA).squeeze(-1)
+        step = (x_new - x).abs().amax((-1, -2))
+        x = x_new
+        if torch.compiler.is_compiling():
+            continue
+        if bool((step <= tol * (1.0 + x.abs().amax((-1, -2)))).all()):
+            break
+    lp = _pairwise_component_log_prob(x, mu, tril, half_logdet, D) + log_w.unsqueeze(-2)
+    return ModeSearchResult(x.reshape(*x.shape[:-2], D), torch.logsumexp(lp, dim=-1), it)

@@ -1,0 +1,153 @@
+r"""The δ-product joint of a human and a robot mixture (Eq. IV.4-IV.6 of the paper).
+
+With :math:`p(h) = \sum_i w^h_i \mathcal{N}(\mu^h_i, \Sigma^h_i)` and
+:math:`p(f^R) = \sum_j w^R_j \mathcal{N}(\mu^R_j, \Sigma^R_j)`, the δ interaction function gives
+
+.. math::
+    \delta(h - f^R)\, p(h)\, p(f^R) = \sum_{i,j} c_{ij}\, \mathcal{N}(x \mid \mu_{ij}, \Sigma_{ij}),\quad
+    \Sigma_{ij}^{-1} = (\Sigma^h_i)^{-1} + (\Sigma^R_j)^{-1},\quad
+    \mu_{ij} = \Sigma_{ij}\big((\Sigma^h_i)^{-1}\mu^h_i + (\Sigma^R_j)^{-1}\mu^R_j\big).
+
+Two coefficient rules are offered:
+
+``"normalized"`` (default): the exact product constant
+    :math:`c_{ij} = w^h_i w^R_j\, \mathcal{N}(\mu^h_i \mid \mu^R_j, \Sigma^h_i + \Sigma^R_j)`, so that the
+    mixture *is* the pointwise product of the two densities and :math:`\sum_{ij} c_{ij}` is the
+    evidence :math:`\int p(h = x)\, p(f^R = x)\, dx`.
+``"paper"``: the paper's :math:`c_{ij} = Z_{ij}^{-1} w^h_i w^R_j` with
+    :math:`Z_{ij}^{-1} = \exp(-\tfrac12 \Delta^\top (\Sigma^h_i + \Sigma^R_j)^{-1} \Delta)`. It drops the
+    factor :math:`(2\pi)^{-D/2} |\Sigma^h_i + \Sigma^R_j|^{-1/2}`. When all pairs have similar
+    covariances the two rules rank the pairs identically; when they differ, the paper's rule
+    favours broad (flexible) pairs by a factor that grows like :math:`|\Sigma|^{1/2}`, i.e.
+    exponentially in ``D`` for trajectory mixtures (``D = 2T``). Use ``"normalized"`` unless you
+    want to reproduce the paper's numbers.
+
+All arithmetic is in log space, block by block (independent x/y channels are never densified),
+through Cholesky factors of :math:`S_{ij} = \Sigma^h_i + \Sigma^R_j`: with :math:`\Delta = \mu^h_i - \mu^R_j`,
+:math:`\mu_{ij} = \mu^R_j + \Sigma^R_j S^{-1}\Delta` and :math:`\Sigma_{ij} = \Sigma^h_i S^{-1} \Sigma^R_j`
+(no matrix is inverted).
+"""
+
+from __future__ import annotations
+
+from typing import Literal, NamedTuple
+
+import torch
+
+from .errors import IncompatibleMixturesError
+from .linalg import LOG_2PI, block_half_log_det, psd_safe_cholesky
+from .mixture import GaussianMixture
+
+__all__ = ["delta_product", "DeltaProductTerms", "delta_product_terms", "Coefficient"]
+
+Coefficient = Literal["normalized", "paper"]
+
+
+class DeltaProductTerms(NamedTuple):
+    """The pieces of the δ-product, each ``(... x K_h x K_r)`` unless stated.
+
+    Attributes:
+        log_coefficient: log of the joint weights under the chosen rule.
+        log_normalized: log of the exact product constants (the "normalized" rule).
+        mahalanobis: :math:`\\Delta^\\top S^{-1} \\Delta` (so ``log Z^{-1} = -mahalanobis / 2``).
+        loc: ``(... x K_h x K_r x D)`` blended means.
+        block_covariance: ``(... x K_h x K_r x C x n x n)`` blended covariances.
+    """
+
+    log_coefficient: torch.Tensor
+    log_normalized: torch.Tensor
+    mahalanobis: torch.Tensor
+    loc: torch.Tensor
+    block_covariance: torch.Tensor
+
+
+def _align(human: GaussianMixture, robot: GaussianMixture) -> tuple[GaussianMixture, GaussianMixture]:
+    if human.event_size != robot.event_size:
+        raise IncompatibleMixturesError(
+            f"human has event size D={human.event_size} but robot has D={robot.event_size}"
+        )
+    if human.dtype != robot.dtype:
+        raise IncompatibleMixturesError(
+            f"human is {human.dtype} but robot is {robot.dtype}; cast one explicitly with .to(dtype)"
+        )
+    if human.device != robot.device:
+        raise IncompatibleMixturesError(f"human is on {human.device} but robot is on {robot.device}")
+    try:
+        batch = torch.broadcast_shapes(human.batch_shape, robot.batch_shape)
+    except RuntimeError:
+        raise IncompatibleMixturesError(
+            f"batch shapes {tuple(human.batch_shape)} (human) and {tuple(robot.batch_shape)} (robot) do not broadcast"
+        ) from None
+    if human.num_blocks != robot.num_blocks:  # one side dense: densify the other
+        human, robot = human.to_dense(), robot.to_dense()
+    if human.batch_shape != batch:
+        human = human.expand(batch)
+    if robot.batch_shape != batch:
+        robot = robot.expand(batch)
+    return human, robot
+
+
+def delta_product_terms(
+    human: GaussianMixture, robot: GaussianMixture, coefficient: Coefficient = "normalized"
+) -> DeltaProductTerms:
+    """All pairwise terms of the δ-product (see :class:`DeltaProductTerms`)."""
+    if coefficient not in ("normalized", "paper"):
+        raise ValueError(f"coefficient must be 'normalized' or 'paper', got {coefficient!r}")
+    human, robot = _align(human, robot)
+    C = human.num_blocks
+    D = human.event_size
+    cov_h = human.block_covariance.unsqueeze(-4)  # ... Kh 1 C n n
+    cov_r = robot.block_covariance.unsqueeze(-5)  # ... 1 Kr C n n
+    S = cov_h + cov_r
+    L = psd_safe_cholesky(S, name="human + robot covariance", batch_ndim=len(human.batch_shape))
+    mu_h = human.loc_blocks.unsqueeze(-3)  # ... Kh 1 C n
+    mu_r = robot.loc_blocks.unsqueeze(-4)  # ... 1 Kr C n
+    diff = mu_h - mu_r  # ... Kh Kr C n
+    s_inv_diff = torch.cholesky_solve(diff.unsqueeze(-1), L)  # ... Kh Kr C n 1
+    maha = (diff.unsqueeze(-1) * s_inv_diff).sum((-1, -2, -3))
+    log_w = human.log_weights.unsqueeze(-1) + robot.log_weights.unsqueeze(-2)
+    log_norm = log_w - 0.5 * (maha + D * LOG_2PI) - block_half_log_det(L)
+    log_coef = log_norm if coefficient == "normalized" else log_w - 0.5 * maha
+    loc = mu_r + (cov_r @ s_inv_diff).squeeze(-1)
+    cov = cov_h @ torch.cholesky_solve(cov_r.expand_as(S), L)
+    cov = 0.5 * (cov + cov.transpose(-1, -2))
+    loc = loc.reshape(*loc.shape[:-2], D)
+    del C
+    return DeltaProductTerms(log_coef, log_norm, maha, loc, cov)
+
+
+def delta_product(
+    human: GaussianMixture, robot: GaussianMixture, coefficient: Coefficient = "normalized"
+) -> GaussianMixture:
+    """The full joint ``p(h, f^R | z) ∝ δ(h - f^R) p(h | z^h) p(f^R | z^R)`` as a mixture.
+
+    Args:
+        human: ``(... x K_h x D)`` human mixture.
+        robot: ``(... x K_r x D)`` robot mixture (batch shapes broadcast).
+        coefficient: ``"normalized"`` (exact product constant) or ``"paper"`` (``Z_ij^-1 w_i w_j``).
+
+    Returns:
+        A mixture with ``K_h * K_r`` components in human-major order (component ``i * K_r + j``
+        pairs human mode ``i`` with robot mode ``j``) whose :attr:`~GaussianMixture.logits` are
+        the log coefficients. Padded (``-inf``) components on either side give ``-inf``
+        coefficients.
+
+    Example:
+        >>> import torch
+        >>> from gsc_torch import GaussianMixture, delta_product
+        >>> eye = torch.eye(2).expand(2, 2, 2)
+        >>> h = GaussianMixture(torch.tensor([0.8, 0.2]).log(), torch.tensor([[-1., 1.], [1., 1.]]), 0.1 * eye)
+        >>> r = GaussianMixture(torch.tensor([0.4, 0.6]).log(), torch.tensor([[-1., 1.], [1., 1.]]), 0.1 * eye)
+        >>> delta_product(h, r).num_components
+        4
+    """
+    t = delta_product_terms(human, robot, coefficient)
+    K = t.log_coefficient.shape[-1] * t.log_coefficient.shape[-2]
+    batch = t.log_coefficient.shape[:-2]
+    cov = t.block_covariance
+    return GaussianMixture._raw(
+        t.log_coefficient.reshape(*batch, K),
+        t.loc.reshape(*batch, K, t.loc.shape[-1]),
+        cov.reshape(*batch, K, *cov.shape[-3:]),
+        None,
+    )
