@@ -432,10 +432,20 @@ def _unflatten(children: Sequence[torch.Tensor], context: None) -> GaussianMixtu
     return GaussianMixture._raw(logits, loc, cov, tril)
 
 
+_FIELDS = ("logits", "loc", "block_covariance", "block_scale_tril")
+
+
+def _flatten_with_keys(gm: GaussianMixture) -> tuple[list[tuple[Any, torch.Tensor]], None]:
+    children, ctx = _flatten(gm)
+    return [(pytree.GetAttrKey(n), c) for n, c in zip(_FIELDS, children)], ctx
+
+
+# A registered pytree node: mixtures pass through torch.compile / torch.export as arguments and results.
 pytree.register_pytree_node(
     GaussianMixture,
     _flatten,
     _unflatten,
+    flatten_with_keys_fn=_flatten_with_keys,
     serialized_type_name="gsc_torch.GaussianMixture",
 )
 

@@ -77,8 +77,6 @@ def find_modes(
         x_new = torch.cholesky_solve(b.unsqueeze(-1), LA).squeeze(-1)
         step = (x_new - x).abs().amax((-1, -2))
         x = x_new
-        if torch.compiler.is_compiling():
-            continue
         if bool((step <= tol * (1.0 + x.abs().amax((-1, -2)))).all()):
             break
     lp = _pairwise_component_log_prob(x, mu, tril, half_logdet, D) + log_w.unsqueeze(-2)

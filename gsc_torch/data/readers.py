@@ -123,7 +123,10 @@ def _iter_lines(path: PathLike) -> Iterator[tuple[int, str]]:
         raise LogFormatError(path, None, "is a directory, not a log file") from None
     if data.startswith(b"\xef\xbb\xbf"):
         data = data[3:]
-    for lineno, raw in enumerate(data.split(b"\n"), start=1):
+    chunks = data.split(b"\n")
+    if chunks and chunks[-1] == b"":
+        chunks.pop()  # the newline ending the last line does not start another line
+    for lineno, raw in enumerate(chunks, start=1):
         try:
             text = raw.decode("utf-8")
         except UnicodeDecodeError:
@@ -519,7 +522,7 @@ def read_trajnetpp(
         raise LogFormatError(path, None, f"empty file: no track rows ({scenes} scene lines)")
     if seconds_per_frame is None:
         fps = next(iter(fps_seen)) if len(fps_seen) == 1 else 0.0
-        interval = 1.0 / fps if fps > 0 else ANNOTATION_DT
+        interval = 1.0 / fps if math.isfinite(fps) and fps > 0 else ANNOTATION_DT
         step = _most_common_step([r[1] for r in tracks_raw])
         spf = interval / step if step else interval
         inferred = True
