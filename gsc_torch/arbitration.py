@@ -86,6 +86,9 @@ class GSCArbiter(Arbiter):
             modes agrees at this level: for every pair, :math:`P(\chi^2_D \ge \Delta^\top S^{-1}\Delta)`
             is below it. In ``D = 2`` the test statistic is exactly the paper's :math:`Z_{ij}^{-1}`.
         max_iter, tol: mean-shift settings (``argmax="mode"``).
+        chunk_size: problems per chunk for large batches, so working memory stays flat in the
+            batch size; ``None`` sizes chunks to keep the pairwise intermediates near
+            ``chunk_bytes`` (64 MiB); results are identical to one unchunked call.
 
     Example:
         >>> import torch
@@ -107,8 +110,13 @@ class GSCArbiter(Arbiter):
         agreement_level: float = 1e-4,
         max_iter: int = 100,
         tol: float | None = None,
+        chunk_size: int | None = None,
+        chunk_bytes: int = 64 * 2**20,
     ) -> None:
         super().__init__()
+        if chunk_size is not None and chunk_size < 1:
+            raise ValueError(f"chunk_size must be a positive int or None, got {chunk_size}")
+        self.chunk_size, self.chunk_bytes = chunk_size, chunk_bytes
         if coefficient not in ("normalized", "paper"):
             raise ValueError(f"coefficient must be 'normalized' or 'paper', got {coefficient!r}")
         if argmax not in ("coefficient", "mode"):
@@ -131,6 +139,16 @@ class GSCArbiter(Arbiter):
         Args:
             hold: ``(... x D)`` (broadcastable) command used where ``stop``; zeros if None.
         """
+        batch = torch.broadcast_shapes(human.batch_shape, robot.batch_shape)
+        n = batch.numel()
+        chunk = self.chunk_size or max(1, self.chunk_bytes // _pair_bytes(human, robot))
+        if n <= chunk or torch.compiler.is_compiling():
+            return self._forward(human, robot, hold)
+        return _chunked(self._forward, human, robot, hold, batch, chunk)
+
+    def _forward(
+        self, human: GaussianMixture, robot: GaussianMixture, hold: torch.Tensor | None
+    ) -> ArbitrationResult:
         t = delta_product_terms(human, robot, self.coefficient)
         Kh, Kr = t.log_coefficient.shape[-2:]
         batch = t.log_coefficient.shape[:-2]
@@ -178,3 +196,52 @@ class GSCArbiter(Arbiter):
             command = res.modes.gather(-2, best[..., None, None].expand(*best.shape, 1, D)).squeeze(-2)
         command = torch.where(stop.unsqueeze(-1), resolve_hold(hold, command), command)
         return ArbitrationResult(command, joint, stop, pruned, pairs, log_evidence, agreement)
+
+
+def _pair_bytes(human: GaussianMixture, robot: GaussianMixture) -> int:
+    """Approximate working memory of one problem's pairwise intermediates (S, its factor, Σ_ij)."""
+    C = human.num_blocks
+    n = human.event_size // C
+    elem = torch.finfo(human.dtype).bits // 8
+    return human.num_components * robot.num_components * (4 * C * n * n + 4 * C * n) * elem
+
+
+def _cat_mixtures(parts: list[GaussianMixture], batch: torch.Size) -> GaussianMixture:
+    def cat(ts: list[torch.Tensor]) -> torch.Tensor:
+        out = torch.cat(ts, 0)
+        return out.reshape(*batch, *out.shape[1:])
+
+    logits = cat([p.logits for p in parts])
+    loc = cat([p.loc for p in parts])
+    cov = cat([p.block_covariance for p in parts])
+    return GaussianMixture._raw(logits, loc, cov, None)
+
+
+def _chunked(fn, human, robot, hold, batch: torch.Size, chunk: int) -> ArbitrationResult:  # type: ignore[no-untyped-def]
+    """Run ``fn`` over flat chunks of the broadcast batch, indexing views (no broadcast copies)."""
+    human, robot = human.expand(batch), robot.expand(batch)
+    D = human.event_size
+    hold_full = None if hold is None else hold.expand(*batch, D)
+    n = batch.numel()
+    parts = []
+    for start in range(0, n, chunk):
+        flat = torch.arange(start, min(start + chunk, n), device=human.device)
+        idx = torch.unravel_index(flat, batch) if len(batch) > 1 else (flat,)
+        parts.append(fn(human[idx], robot[idx], None if hold_full is None else hold_full[idx]))
+
+    def cat(name: str) -> torch.Tensor | None:
+        ts = [getattr(p, name) for p in parts]
+        if ts[0] is None:
+            return None
+        out = torch.cat(ts, 0)
+        return out.reshape(*batch, *out.shape[1:])
+
+    return ArbitrationResult(
+        command=cat("command"),  # type: ignore[arg-type]
+        joint=_cat_mixtures([p.joint for p in parts], batch),
+        stop=cat("stop"),  # type: ignore[arg-type]
+        pruned_mass=cat("pruned_mass"),  # type: ignore[arg-type]
+        pairs=cat("pairs"),  # type: ignore[arg-type]
+        log_evidence=cat("log_evidence"),
+        agreement=cat("agreement"),
+    )

@@ -68,6 +68,7 @@ def find_modes(
     prec_mu = (prec @ mu.unsqueeze(-1)).squeeze(-1)
     x = mu if starts is None else starts.reshape(*starts.shape[:-1], C, n)
     it = 0
+    moving = torch.ones(x.shape[:-2], dtype=torch.bool, device=x.device)
     for it in range(1, max_iter + 1):
         lp = _pairwise_component_log_prob(x, mu, tril, half_logdet, D) + log_w.unsqueeze(-2)
         r = torch.softmax(lp, dim=-1)  # ... S K
@@ -75,9 +76,11 @@ def find_modes(
         b = torch.einsum("...sk,...kci->...sci", r, prec_mu)
         LA, _ = torch.linalg.cholesky_ex(A)
         x_new = torch.cholesky_solve(b.unsqueeze(-1), LA).squeeze(-1)
-        step = (x_new - x).abs().amax((-1, -2))
-        x = x_new
-        if bool((step <= tol * (1.0 + x.abs().amax((-1, -2)))).all()):
+        # a point that has converged is frozen, so results do not depend on what else is batched
+        step = (x_new - x).detach().abs().amax((-1, -2))
+        x = torch.where(moving[..., None, None], x_new, x)
+        moving = moving & (step > tol * (1.0 + x.detach().abs().amax((-1, -2))))
+        if not bool(moving.any()):
             break
     lp = _pairwise_component_log_prob(x, mu, tril, half_logdet, D) + log_w.unsqueeze(-2)
     return ModeSearchResult(x.reshape(*x.shape[:-2], D), torch.logsumexp(lp, dim=-1), it)

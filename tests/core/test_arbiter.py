@@ -204,3 +204,19 @@ def test_torch_export_paper_argmax():
     got, want = ep.module()(h2, r2), arb(h2, r2)
     assert_close(got.command, want.command, "exported command")
     assert torch.equal(got.stop, want.stop) and torch.equal(got.pairs, want.pairs)
+
+
+@pytest.mark.parametrize("argmax", ["coefficient", "mode"])
+def test_chunked_equals_single_call(argmax):
+    """Chunking (memory-flat large batches) changes no result, also with a broadcast robot belief."""
+    h = random_mixture((4, 3), K=3, D=4, blocks=2, spread=0.8)
+    r = random_mixture((3,), K=2, D=4, blocks=2, spread=0.8)
+    hold = torch.randn(4, 1, 4, dtype=torch.float64)
+    whole = GSCArbiter(argmax=argmax)(h, r, hold=hold)
+    parts = GSCArbiter(argmax=argmax, chunk_size=5)(h, r, hold=hold)
+    for name in ("command", "stop", "pruned_mass", "pairs", "log_evidence", "agreement"):
+        a, b = getattr(parts, name), getattr(whole, name)
+        assert a.shape == b.shape, name
+        assert torch.allclose(a.double(), b.double(), rtol=1e-10, atol=1e-12), name
+    assert torch.allclose(parts.joint.loc, whole.joint.loc) and torch.equal(parts.joint.logits, whole.joint.logits)
+    assert parts.joint.batch_shape == (4, 3)
