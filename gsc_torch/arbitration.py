@@ -14,7 +14,7 @@ from torch import nn
 
 from .mixture import GaussianMixture
 from .modes import find_modes
-from .product import Coefficient, delta_product_terms
+from .product import Coefficient, _blend, _pairwise
 
 __all__ = ["Arbiter", "ArbitrationResult", "GSCArbiter", "chi2_survival", "resolve_hold"]
 
@@ -149,12 +149,13 @@ class GSCArbiter(Arbiter):
     def _forward(
         self, human: GaussianMixture, robot: GaussianMixture, hold: torch.Tensor | None
     ) -> ArbitrationResult:
-        t = delta_product_terms(human, robot, self.coefficient)
-        Kh, Kr = t.log_coefficient.shape[-2:]
-        batch = t.log_coefficient.shape[:-2]
-        D = t.loc.shape[-1]
+        pw = _pairwise(human, robot, self.coefficient)
+        human, robot = pw.human, pw.robot
+        Kh, Kr = pw.log_coefficient.shape[-2:]
+        batch = pw.log_coefficient.shape[:-2]
+        D = human.event_size
         K = Kh * Kr
-        log_coef = t.log_coefficient.reshape(*batch, K)
+        log_coef = pw.log_coefficient.reshape(*batch, K)
         active_h = torch.isfinite(human.logits).sum(-1)
         active_r = torch.isfinite(robot.logits).sum(-1)
         if self.k is None:
@@ -167,22 +168,19 @@ class GSCArbiter(Arbiter):
         slot = torch.arange(k, device=idx.device)
         used = slot < n_keep.unsqueeze(-1)
         top = torch.where(used, top, torch.full_like(top, float("-inf")))
-        loc = t.loc.reshape(*batch, K, D).gather(-2, idx.unsqueeze(-1).expand(*idx.shape, D))
-        cov_all = t.block_covariance.reshape(*batch, K, *t.block_covariance.shape[-3:])
-        cs = cov_all.shape[-3:]
-        cov = cov_all.gather(-4, idx[..., None, None, None].expand(*idx.shape, *cs))
+        loc, cov = _blend(pw, idx)  # only the kept pairs pay for their covariance
         joint = GaussianMixture._raw(top, loc, cov, None)
         pairs = torch.stack([idx // Kr, idx % Kr], dim=-1)
         pairs = torch.where(used.unsqueeze(-1), pairs, torch.full_like(pairs, -1))
 
-        log_norm = t.log_normalized.reshape(*batch, K)
+        log_norm = pw.log_normalized.reshape(*batch, K)
         log_evidence = torch.logsumexp(log_norm, dim=-1)
         kept_mass = torch.logsumexp(top, dim=-1) - torch.logsumexp(log_coef, dim=-1)
         pruned = (-torch.expm1(kept_mass)).clamp_min(0.0)
 
         with torch.no_grad():
             valid = torch.isfinite(human.logits).unsqueeze(-1) & torch.isfinite(robot.logits).unsqueeze(-2)
-            p = chi2_survival(t.mahalanobis, D)
+            p = chi2_survival(pw.mahalanobis, D)
             p = torch.where(valid, p, torch.zeros_like(p))
             agreement = p.reshape(*batch, K).amax(-1)
             stop = agreement < self.agreement_level

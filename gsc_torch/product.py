@@ -87,33 +87,69 @@ def _align(human: GaussianMixture, robot: GaussianMixture) -> tuple[GaussianMixt
     return human, robot
 
 
-def delta_product_terms(
-    human: GaussianMixture, robot: GaussianMixture, coefficient: Coefficient = "normalized"
-) -> DeltaProductTerms:
-    """All pairwise terms of the δ-product (see :class:`DeltaProductTerms`)."""
+class _Pairwise(NamedTuple):
+    human: GaussianMixture
+    robot: GaussianMixture
+    log_coefficient: torch.Tensor  # ... Kh Kr
+    log_normalized: torch.Tensor  # ... Kh Kr
+    mahalanobis: torch.Tensor  # ... Kh Kr
+    factor: torch.Tensor  # ... Kh Kr C n n, Cholesky of S = Σ_h + Σ_r
+    s_inv_diff: torch.Tensor  # ... Kh Kr C n 1, S^{-1} (μ_h - μ_r)
+
+
+def _pairwise(human: GaussianMixture, robot: GaussianMixture, coefficient: Coefficient) -> _Pairwise:
+    """Coefficients of every pair (the cheap, O(K_h K_r) part every arbiter needs)."""
     if coefficient not in ("normalized", "paper"):
         raise ValueError(f"coefficient must be 'normalized' or 'paper', got {coefficient!r}")
     human, robot = _align(human, robot)
-    C = human.num_blocks
     D = human.event_size
-    cov_h = human.block_covariance.unsqueeze(-4)  # ... Kh 1 C n n
-    cov_r = robot.block_covariance.unsqueeze(-5)  # ... 1 Kr C n n
-    S = cov_h + cov_r
+    S = human.block_covariance.unsqueeze(-4) + robot.block_covariance.unsqueeze(-5)  # ... Kh Kr C n n
     L = psd_safe_cholesky(S, name="human + robot covariance", batch_ndim=len(human.batch_shape))
-    mu_h = human.loc_blocks.unsqueeze(-3)  # ... Kh 1 C n
-    mu_r = robot.loc_blocks.unsqueeze(-4)  # ... 1 Kr C n
-    diff = mu_h - mu_r  # ... Kh Kr C n
-    s_inv_diff = torch.cholesky_solve(diff.unsqueeze(-1), L)  # ... Kh Kr C n 1
+    diff = human.loc_blocks.unsqueeze(-3) - robot.loc_blocks.unsqueeze(-4)  # ... Kh Kr C n
+    s_inv_diff = torch.cholesky_solve(diff.unsqueeze(-1), L)
     maha = (diff.unsqueeze(-1) * s_inv_diff).sum((-1, -2, -3))
     log_w = human.log_weights.unsqueeze(-1) + robot.log_weights.unsqueeze(-2)
     log_norm = log_w - 0.5 * (maha + D * LOG_2PI) - block_half_log_det(L)
     log_coef = log_norm if coefficient == "normalized" else log_w - 0.5 * maha
-    loc = mu_r + (cov_r @ s_inv_diff).squeeze(-1)
-    cov = cov_h @ torch.cholesky_solve(cov_r.expand_as(S), L)
-    cov = 0.5 * (cov + cov.transpose(-1, -2))
-    loc = loc.reshape(*loc.shape[:-2], D)
-    del C
-    return DeltaProductTerms(log_coef, log_norm, maha, loc, cov)
+    return _Pairwise(human, robot, log_coef, log_norm, maha, L, s_inv_diff)
+
+
+def _blend(pw: _Pairwise, index: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Blended means ``(... x k x D)`` and covariance blocks ``(... x k x C x n x n)``.
+
+    ``index (... x k)`` selects flat (human-major) pairs; ``None`` computes all ``K_h K_r``.
+    Only the selected pairs pay for the O(n^3) covariance product.
+    """
+    h, r = pw.human, pw.robot
+    Kh, Kr = h.num_components, r.num_components
+    C, D = h.num_blocks, h.event_size
+    n = D // C
+    batch = pw.factor.shape[:-5]
+    L = pw.factor.reshape(*batch, Kh * Kr, C, n, n)
+    sid = pw.s_inv_diff.reshape(*batch, Kh * Kr, C, n, 1)
+    cov_h = h.block_covariance.unsqueeze(-4).expand(*batch, Kh, Kr, C, n, n).reshape(*batch, Kh * Kr, C, n, n)
+    cov_r = r.block_covariance.unsqueeze(-5).expand(*batch, Kh, Kr, C, n, n).reshape(*batch, Kh * Kr, C, n, n)
+    mu_r = r.loc_blocks.unsqueeze(-4).expand(*batch, Kh, Kr, C, n).reshape(*batch, Kh * Kr, C, n)
+    if index is not None:
+        gm = index[..., None, None, None].expand(*index.shape, C, n, n)
+        L, cov_h, cov_r = L.gather(-4, gm), cov_h.gather(-4, gm), cov_r.gather(-4, gm)
+        sid = sid.gather(-4, index[..., None, None, None].expand(*index.shape, C, n, 1))
+        mu_r = mu_r.gather(-3, index[..., None, None].expand(*index.shape, C, n))
+    loc = (mu_r + (cov_r @ sid).squeeze(-1)).reshape(*mu_r.shape[:-2], D)
+    cov = cov_h @ torch.cholesky_solve(cov_r, L)
+    return loc, 0.5 * (cov + cov.transpose(-1, -2))
+
+
+def delta_product_terms(
+    human: GaussianMixture, robot: GaussianMixture, coefficient: Coefficient = "normalized"
+) -> DeltaProductTerms:
+    """All pairwise terms of the δ-product (see :class:`DeltaProductTerms`)."""
+    pw = _pairwise(human, robot, coefficient)
+    loc, cov = _blend(pw)
+    Kh, Kr = pw.log_coefficient.shape[-2:]
+    loc = loc.reshape(*loc.shape[:-2], Kh, Kr, loc.shape[-1])
+    cov = cov.reshape(*cov.shape[:-4], Kh, Kr, *cov.shape[-3:])
+    return DeltaProductTerms(pw.log_coefficient, pw.log_normalized, pw.mahalanobis, loc, cov)
 
 
 def delta_product(
