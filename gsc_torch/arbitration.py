@@ -47,6 +47,8 @@ class ArbitrationResult(NamedTuple):
 
 def chi2_survival(x: torch.Tensor, dof: int) -> torch.Tensor:
     """``P(χ²_dof ≥ x)``; for ``dof = 2`` this is ``exp(-x/2)``, the paper's ``Z^{-1}``."""
+    if dof == 2:
+        return torch.exp(-0.5 * x)
     return torch.special.gammaincc(torch.full_like(x, 0.5 * dof), 0.5 * x)
 
 
@@ -156,8 +158,8 @@ class GSCArbiter(Arbiter):
         D = human.event_size
         K = Kh * Kr
         log_coef = pw.log_coefficient.reshape(*batch, K)
-        active_h = torch.isfinite(human.logits).sum(-1)
-        active_r = torch.isfinite(robot.logits).sum(-1)
+        active_h = (human.logits > float("-inf")).sum(-1)
+        active_r = (robot.logits > float("-inf")).sum(-1)
         if self.k is None:
             k = min(Kh, Kr)
             n_keep = torch.minimum(active_h, active_r)
@@ -167,29 +169,29 @@ class GSCArbiter(Arbiter):
         top, idx = torch.topk(log_coef, k, dim=-1)
         slot = torch.arange(k, device=idx.device)
         used = slot < n_keep.unsqueeze(-1)
-        top = torch.where(used, top, torch.full_like(top, float("-inf")))
+        top = top.masked_fill(~used, float("-inf"))
         loc, cov = _blend(pw, idx)  # only the kept pairs pay for their covariance
         joint = GaussianMixture._raw(top, loc, cov, None)
         pairs = torch.stack([idx // Kr, idx % Kr], dim=-1)
-        pairs = torch.where(used.unsqueeze(-1), pairs, torch.full_like(pairs, -1))
+        pairs = pairs.masked_fill(~used.unsqueeze(-1), -1)
 
-        log_norm = pw.log_normalized.reshape(*batch, K)
-        log_evidence = torch.logsumexp(log_norm, dim=-1)
-        kept_mass = torch.logsumexp(top, dim=-1) - torch.logsumexp(log_coef, dim=-1)
-        pruned = (-torch.expm1(kept_mass)).clamp_min(0.0)
+        lse = torch.logsumexp(log_coef, dim=-1)
+        if self.coefficient == "normalized":
+            log_evidence = lse
+        else:
+            log_evidence = torch.logsumexp(pw.log_normalized.reshape(*batch, K), dim=-1)
+        pruned = (-torch.expm1(torch.logsumexp(top, dim=-1) - lse)).clamp_min(0.0) + 0.0
 
         with torch.no_grad():
-            valid = torch.isfinite(human.logits).unsqueeze(-1) & torch.isfinite(robot.logits).unsqueeze(-2)
-            p = chi2_survival(pw.mahalanobis, D)
-            p = torch.where(valid, p, torch.zeros_like(p))
-            agreement = p.reshape(*batch, K).amax(-1)
+            p = chi2_survival(pw.mahalanobis.reshape(*batch, K), D)
+            agreement = p.masked_fill(log_coef == float("-inf"), 0.0).amax(-1)  # padded pairs never agree
             stop = agreement < self.agreement_level
 
         if self.argmax == "coefficient":
             command = loc[..., 0, :]
         else:
             res = find_modes(joint, max_iter=self.max_iter, tol=self.tol)
-            score = torch.where(used, res.log_prob, torch.full_like(res.log_prob, float("-inf")))
+            score = res.log_prob.masked_fill(~used, float("-inf"))
             best = score.argmax(-1)
             command = res.modes.gather(-2, best[..., None, None].expand(*best.shape, 1, D)).squeeze(-2)
         command = torch.where(stop.unsqueeze(-1), resolve_hold(hold, command), command)
@@ -204,42 +206,24 @@ def _pair_bytes(human: GaussianMixture, robot: GaussianMixture) -> int:
     return human.num_components * robot.num_components * (4 * C * n * n + 4 * C * n) * elem
 
 
-def _cat_mixtures(parts: list[GaussianMixture], batch: torch.Size) -> GaussianMixture:
-    def cat(ts: list[torch.Tensor]) -> torch.Tensor:
-        out = torch.cat(ts, 0)
-        return out.reshape(*batch, *out.shape[1:])
-
-    logits = cat([p.logits for p in parts])
-    loc = cat([p.loc for p in parts])
-    cov = cat([p.block_covariance for p in parts])
-    return GaussianMixture._raw(logits, loc, cov, None)
-
-
 def _chunked(fn, human, robot, hold, batch: torch.Size, chunk: int) -> ArbitrationResult:  # type: ignore[no-untyped-def]
     """Run ``fn`` over flat chunks of the broadcast batch, indexing views (no broadcast copies)."""
     human, robot = human.expand(batch), robot.expand(batch)
     D = human.event_size
     hold_full = None if hold is None else hold.expand(*batch, D)
     n = batch.numel()
-    parts = []
+    out: dict[str, torch.Tensor] = {}
     for start in range(0, n, chunk):
-        flat = torch.arange(start, min(start + chunk, n), device=human.device)
+        stop = min(start + chunk, n)
+        flat = torch.arange(start, stop, device=human.device)
         idx = torch.unravel_index(flat, batch) if len(batch) > 1 else (flat,)
-        parts.append(fn(human[idx], robot[idx], None if hold_full is None else hold_full[idx]))
-
-    def cat(name: str) -> torch.Tensor | None:
-        ts = [getattr(p, name) for p in parts]
-        if ts[0] is None:
-            return None
-        out = torch.cat(ts, 0)
-        return out.reshape(*batch, *out.shape[1:])
-
-    return ArbitrationResult(
-        command=cat("command"),  # type: ignore[arg-type]
-        joint=_cat_mixtures([p.joint for p in parts], batch),
-        stop=cat("stop"),  # type: ignore[arg-type]
-        pruned_mass=cat("pruned_mass"),  # type: ignore[arg-type]
-        pairs=cat("pairs"),  # type: ignore[arg-type]
-        log_evidence=cat("log_evidence"),
-        agreement=cat("agreement"),
-    )
+        res = fn(human[idx], robot[idx], None if hold_full is None else hold_full[idx])
+        fields = {k: v for k, v in res._asdict().items() if isinstance(v, torch.Tensor)}
+        fields.update(logits=res.joint.logits, loc=res.joint.loc, cov=res.joint.block_covariance)
+        if not out:  # allocate every output once, then fill it chunk by chunk (no concatenation copy)
+            out = {k: v.new_empty((n, *v.shape[1:])) for k, v in fields.items()}
+        for k, v in fields.items():
+            out[k][start:stop] = v
+    full = {k: v.reshape(*batch, *v.shape[1:]) for k, v in out.items()}
+    joint = GaussianMixture._raw(full.pop("logits"), full.pop("loc"), full.pop("cov"), None)
+    return ArbitrationResult(joint=joint, **full)  # type: ignore[arg-type]

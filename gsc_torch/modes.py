@@ -67,20 +67,33 @@ def find_modes(
     prec = torch.cholesky_inverse(tril)
     prec_mu = (prec @ mu.unsqueeze(-1)).squeeze(-1)
     x = mu if starts is None else starts.reshape(*starts.shape[:-1], C, n)
+    batch, K = mu.shape[:-3], mu.shape[-3]
+    S = x.shape[-3]
+    P = batch.numel()
+    # Work on a flat active set: only points that still move are updated (each point's iterates
+    # are independent of what else is batched, and converged points cost nothing).
+    flat = x.expand(*batch, S, C, n).reshape(P * S, C, n)
+    mu_f, tril_f = mu.reshape(P, K, C, n), tril.reshape(P, K, C, n, n)
+    hl_f, lw_f = half_logdet.reshape(P, K), log_w.reshape(P, K)
+    prec_f, prec_mu_f = prec.reshape(P, K, C, n, n), prec_mu.reshape(P, K, C, n)
+    owner = torch.arange(P, device=mu.device).repeat_interleave(S)
+    active = torch.arange(P * S, device=mu.device)
     it = 0
-    moving = torch.ones(x.shape[:-2], dtype=torch.bool, device=x.device)
     for it in range(1, max_iter + 1):
-        lp = _pairwise_component_log_prob(x, mu, tril, half_logdet, D) + log_w.unsqueeze(-2)
-        r = torch.softmax(lp, dim=-1)  # ... S K
-        A = torch.einsum("...sk,...kcij->...scij", r, prec)
-        b = torch.einsum("...sk,...kci->...sci", r, prec_mu)
+        pts, o = flat[active], owner[active]
+        diff = pts.unsqueeze(-3) - mu_f[o]  # A K C n
+        z = torch.linalg.solve_triangular(tril_f[o], diff.unsqueeze(-1), upper=False).squeeze(-1)
+        lp = -0.5 * z.pow(2).sum((-1, -2)) - hl_f[o] + lw_f[o]
+        r = torch.softmax(lp, dim=-1)  # A K
+        A = torch.einsum("ak,akcij->acij", r, prec_f[o])
+        b = torch.einsum("ak,akci->aci", r, prec_mu_f[o])
         LA, _ = torch.linalg.cholesky_ex(A)
-        x_new = torch.cholesky_solve(b.unsqueeze(-1), LA).squeeze(-1)
-        # a point that has converged is frozen, so results do not depend on what else is batched
-        step = (x_new - x).detach().abs().amax((-1, -2))
-        x = torch.where(moving[..., None, None], x_new, x)
-        moving = moving & (step > tol * (1.0 + x.detach().abs().amax((-1, -2))))
-        if not bool(moving.any()):
+        new = torch.cholesky_solve(b.unsqueeze(-1), LA).squeeze(-1)
+        step = (new - pts).detach().abs().amax((-1, -2))
+        flat = flat.index_copy(0, active, new)
+        active = active[step > tol * (1.0 + new.detach().abs().amax((-1, -2)))]
+        if active.numel() == 0:
             break
+    x = flat.reshape(*batch, S, C, n)
     lp = _pairwise_component_log_prob(x, mu, tril, half_logdet, D) + log_w.unsqueeze(-2)
     return ModeSearchResult(x.reshape(*x.shape[:-2], D), torch.logsumexp(lp, dim=-1), it)

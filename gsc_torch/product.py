@@ -72,6 +72,8 @@ def _align(human: GaussianMixture, robot: GaussianMixture) -> tuple[GaussianMixt
         )
     if human.device != robot.device:
         raise IncompatibleMixturesError(f"human is on {human.device} but robot is on {robot.device}")
+    if human.batch_shape == robot.batch_shape and human.num_blocks == robot.num_blocks:
+        return human, robot
     try:
         batch = torch.broadcast_shapes(human.batch_shape, robot.batch_shape)
     except RuntimeError:
