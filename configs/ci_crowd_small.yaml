@@ -1,0 +1,35 @@
+# Small crowd replay on the real ETH/UCY data (zara1, 96 episodes): the CI end-to-end check.
+# Needs the recordings: data_root below, or null to read the environment variable GSC_DATA_ROOT.
+#   gsc-eval --config configs/ci_crowd_small.yaml
+run_dir: runs/ci_crowd_small
+data_root: null
+scenarios:
+  - class_path: gsc_torch.evaluation.CrowdReplayScenario
+    init_args:
+      name: crowd_replay
+      scenes: [zara1]
+      stride: 4
+      max_episodes_per_scene: 96
+      human_model:   # the shipped learned model (trained on all ETH/UCY scenes: in-sample here)
+        class_path: gsc_torch.evaluation.HumanCheckpoint
+        init_args: {path: checkpoints/human_eth_ucy.pt}
+      robot_speed: operator
+      robot_model:
+        class_path: gsc_torch.models.RobotIntentModel
+        init_args:
+          noise: 0.0025  # (5 cm)^2 white noise: the smooth RBF prior alone is near singular
+          planner:
+            class_path: gsc_torch.models.HomotopyPlanner
+            init_args: {horizon: 12, dt: 0.4, max_speed: 1.8, num_candidates: 16, iterations: 30}
+arbiters:
+  gsc:
+    class_path: gsc_torch.GSCArbiter
+    init_args: {argmax: mode}
+  csc_mixture_blend:
+    class_path: gsc_torch.MixtureLinearBlendArbiter
+  csc_switching:
+    class_path: gsc_torch.SwitchingArbiter
+baseline: csc_mixture_blend
+gsc: gsc
+chunk_size: 32
+plot_examples: 1

@@ -1,0 +1,47 @@
+# Closed loop (beyond the paper) on real crowds: the platform executes the first waypoint of the
+# shared command and replans every step (12 steps, 4.8 s); a simulated operator follows their
+# own recorded route by pure pursuit from wherever the platform actually is; the crowd replays
+# as recorded. Same metrics, on the executed path. Needs the recordings.
+#   gsc-eval --config configs/closed_loop.yaml
+run_dir: runs/closed_loop
+data_root: null
+scenarios:
+  - class_path: gsc_torch.evaluation.ClosedLoopScenario
+    init_args:
+      name: closed_loop
+      scenes: [eth, hotel, univ, zara1, zara2]
+      steps: 12
+      lookahead: 1.0
+      operator_noise: 0.0
+      stride: 4
+      max_episodes_per_scene: 40
+      human_model:   # the shipped learned model (trained on all ETH/UCY scenes: in-sample here)
+        class_path: gsc_torch.evaluation.HumanCheckpoint
+        init_args: {path: checkpoints/human_eth_ucy.pt}
+      robot_speed: operator
+      robot_model:
+        class_path: gsc_torch.models.RobotIntentModel
+        init_args:
+          noise: 0.0025  # (5 cm)^2 white noise: the smooth RBF prior alone is near singular
+          planner:
+            class_path: gsc_torch.models.HomotopyPlanner
+            init_args: {horizon: 12, dt: 0.4, max_speed: 1.8, num_candidates: 16, iterations: 30}
+arbiters:
+  gsc:
+    class_path: gsc_torch.GSCArbiter
+    init_args: {argmax: mode}
+  gsc_paper:
+    class_path: gsc_torch.GSCArbiter
+    init_args: {argmax: coefficient, coefficient: paper}
+  gsc_no_stop:   # the δ-product's best joint mode, without the irreconcilability stop
+    class_path: gsc_torch.GSCArbiter
+    init_args: {argmax: coefficient, agreement_level: 0.0}
+  csc_mixture_blend:
+    class_path: gsc_torch.MixtureLinearBlendArbiter
+  csc_switching:
+    class_path: gsc_torch.SwitchingArbiter
+  csc_policy_blend:
+    class_path: gsc_torch.PolicyBlendArbiter
+baseline: csc_mixture_blend
+gsc: gsc
+chunk_size: 100

@@ -1,0 +1,49 @@
+# Degraded teleoperation on real crowds: the operator's measurements reach the platform over an
+# unreliable link: each is lost with probability `dropout` and the newest `delay` have not
+# arrived yet. The human model runs on the gaps; the robot knows its own position. One episode
+# per pedestrian window and seed. Needs the recordings (data_root or env GSC_DATA_ROOT).
+#   gsc-eval --config configs/degraded_teleop.yaml
+run_dir: runs/degraded_teleop
+data_root: null
+seeds: [0, 1]
+scenarios:
+  - class_path: gsc_torch.evaluation.DegradedTeleopScenario
+    init_args:
+      name: degraded
+      scenes: [eth, hotel, univ, zara1, zara2]
+      dropout: 0.3
+      delay: 2
+      stride: 2
+      max_episodes_per_scene: 500
+      human_model:   # the shipped learned model (trained on all ETH/UCY scenes: in-sample here)
+        class_path: gsc_torch.evaluation.HumanCheckpoint
+        init_args: {path: checkpoints/human_eth_ucy.pt}
+      robot_speed: operator
+      robot_model:
+        class_path: gsc_torch.models.RobotIntentModel
+        init_args:
+          noise: 0.0025  # (5 cm)^2 white noise: the smooth RBF prior alone is near singular
+          planner:
+            class_path: gsc_torch.models.HomotopyPlanner
+            init_args: {horizon: 12, dt: 0.4, max_speed: 1.8, num_candidates: 16, iterations: 30}
+arbiters:
+  gsc:
+    class_path: gsc_torch.GSCArbiter
+    init_args: {argmax: mode}
+  gsc_paper:
+    class_path: gsc_torch.GSCArbiter
+    init_args: {argmax: coefficient, coefficient: paper}
+  gsc_no_stop:   # the δ-product's best joint mode, without the irreconcilability stop
+    class_path: gsc_torch.GSCArbiter
+    init_args: {argmax: coefficient, agreement_level: 0.0}
+  csc_mixture_blend:
+    class_path: gsc_torch.MixtureLinearBlendArbiter
+  csc_linear_blend:
+    class_path: gsc_torch.LinearBlendArbiter
+  csc_switching:
+    class_path: gsc_torch.SwitchingArbiter
+  csc_policy_blend:
+    class_path: gsc_torch.PolicyBlendArbiter
+baseline: csc_mixture_blend
+gsc: gsc
+chunk_size: 2048

@@ -1,0 +1,390 @@
+"""Per-episode metrics of a shared path, and their aggregates with confidence intervals.
+
+Shapes: ``B`` episodes, ``T`` waypoints, ``M`` people, ``N`` static obstacles. A *path* is
+``(B x (T+1) x 2)``: the start (time ``t0``) followed by the ``T`` waypoints at
+``t0 + k dt``, ``k = 1..T``. People are ``(B x (T+1) x M x 2)`` at the same times, NaN where a
+person is not recorded (or is padding).
+
+Definitions (all configurable through :class:`MetricConfig`):
+
+* **collision** — the path comes closer than ``person_radius`` to a person, or closer than
+  ``platform_radius + r_n`` to a static obstacle ``n`` of radius ``r_n``. Distances are exact
+  for the piecewise-linear motion between waypoints (both the platform and each person move
+  linearly within a step), so a fast path cannot tunnel through someone between samples.
+* **min_clearance** — the smallest such distance minus the radius (negative = overlap).
+* **deadlock** — the path is *stalled*: over some window of ``deadlock_time`` seconds it gets
+  less than ``deadlock_progress`` metres closer to the goal, while not yet within
+  ``goal_radius`` of it, **and** a free path exists for that episode (``free_path``: the
+  human's recorded path, or one of the robot's mode means, is collision-free). A stop of GSC
+  therefore counts as a deadlock exactly when a collision-free alternative was available.
+* **mean_dist_human** — Table I's μ: mean over the ``T`` waypoints of the distance between the
+  shared path and the human's (recorded) path at the same time.
+* **time_to_goal** — first time the path is within ``goal_radius`` of the goal (linear
+  interpolation between waypoints), NaN if never; ``reached_goal`` its indicator.
+* **path_length_ratio** — length of the shared path over the length of the human's path.
+* **coef_ratio** — Table I's μ(Z_{i≠j}/Z_{i=j}) for general mode sets, see
+  :func:`coefficient_ratio`.
+* **ambiguous** — either side has more than one *non-negligible* mode: weight at least
+  ``ambiguity_weight`` and, among those, two mode means at least ``ambiguity_separation`` metres
+  apart at some waypoint (near-duplicate modes are not two intentions), see
+  :func:`intention_ambiguity`.
+
+Aggregates: rates with Wilson score intervals (:func:`wilson_interval`), means with normal
+intervals ``mean ± z s / sqrt(n)`` (:func:`mean_interval`).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+from typing import Literal, Sequence
+
+import torch
+
+from .. import GaussianMixture, chi2_survival, delta_product_terms, unflatten_trajectory
+
+__all__ = [
+    "MetricConfig",
+    "PathMetrics",
+    "path_metrics",
+    "clearance",
+    "stalled",
+    "time_to_goal",
+    "path_length",
+    "coefficient_ratio",
+    "intention_ambiguity",
+    "wilson_interval",
+    "mean_interval",
+]
+
+CoefficientRule = Literal["paper", "normalized", "agreement"]
+
+
+@dataclass
+class MetricConfig:
+    """Thresholds of the episode metrics (SI units).
+
+    Args:
+        person_radius: collision distance between the platform's centre and a person's (m).
+        platform_radius: the platform's radius, added to each static obstacle's radius (m).
+        deadlock_time: a stall must last this long to count (s).
+        deadlock_progress: less progress towards the goal than this over ``deadlock_time`` is a
+            stall (m).
+        goal_radius: the goal is reached within this distance (m).
+        ambiguity_weight: a mode with at least this weight is non-negligible.
+        ambiguity_separation: two non-negligible modes are distinct intentions when their means
+            are at least this far apart at some waypoint (m).
+        ratio_coefficient: coefficients summed by :func:`coefficient_ratio`: ``"paper"``
+            (``Z_ij^-1 w_i w_j``, default), ``"normalized"`` (the exact δ-product constants) or
+            ``"agreement"`` (``Z_ij^-1`` alone, the symbol of Table I's column).
+        confidence: level of every confidence interval.
+    """
+
+    person_radius: float = 0.35
+    platform_radius: float = 0.3
+    deadlock_time: float = 2.0
+    deadlock_progress: float = 0.2
+    goal_radius: float = 0.5
+    ambiguity_weight: float = 0.05
+    ambiguity_separation: float = 0.5
+    ratio_coefficient: CoefficientRule = "paper"
+    confidence: float = 0.95
+
+    def __post_init__(self) -> None:
+        for name in ("person_radius", "platform_radius", "deadlock_time", "goal_radius", "ambiguity_separation"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"metrics.{name} must be >= 0, got {getattr(self, name)}")
+        if not 0.0 <= self.ambiguity_weight <= 1.0:
+            raise ValueError(f"metrics.ambiguity_weight must lie in [0, 1], got {self.ambiguity_weight}")
+        if not 0.0 < self.confidence < 1.0:
+            raise ValueError(f"metrics.confidence must lie in (0, 1), got {self.confidence}")
+        if self.ratio_coefficient not in ("paper", "normalized", "agreement"):
+            raise ValueError(
+                f"metrics.ratio_coefficient must be 'paper', 'normalized' or 'agreement', got {self.ratio_coefficient!r}"
+            )
+
+    @property
+    def z(self) -> float:
+        """Two-sided normal quantile of :attr:`confidence` (1.96 for 0.95)."""
+        return math.sqrt(2.0) * float(torch.special.erfinv(torch.tensor(self.confidence, dtype=torch.float64)))
+
+
+# ---------------------------------------------------------------------------------------- geometry
+def _segment_min_dist(a: torch.Tensor, b: torch.Tensor, c: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
+    """Min over ``τ ∈ [0, 1]`` of ``|(a + τ(b-a)) - (c + τ(d-c))|``, broadcasting, last dim 2."""
+    r0 = a - c
+    v = (b - a) - (d - c)
+    vv = (v * v).sum(-1)
+    tau = (-(r0 * v).sum(-1) / vv.clamp_min(1e-18)).clamp(0.0, 1.0)
+    tau = torch.where(vv > 1e-18, tau, torch.zeros_like(tau))
+    return (r0 + tau.unsqueeze(-1) * v).norm(dim=-1)
+
+
+def clearance(
+    path: torch.Tensor,
+    people: torch.Tensor | None,
+    obstacles: torch.Tensor | None = None,
+    obstacle_radii: torch.Tensor | None = None,
+    *,
+    person_radius: float,
+    platform_radius: float,
+) -> torch.Tensor:
+    """Smallest distance of the path to anyone minus the collision radius, ``(B)`` (inf if no-one).
+
+    Args:
+        path: ``(B x (T+1) x 2)``.
+        people: ``(B x (T+1) x M x 2)``, NaN = not present; a step is checked as a moving segment
+            where the person is present at both ends, as a point where only at one.
+        obstacles: ``(B x N x 2)`` static obstacle centres, NaN = padding.
+        obstacle_radii: ``(B x N)``.
+    """
+    B = path.shape[0]
+    inf = torch.full((B,), float("inf"), dtype=path.dtype, device=path.device)
+    best = inf
+    if people is not None and people.shape[-2] > 0:
+        p = path.unsqueeze(-2)  # B T+1 1 2
+        ok = torch.isfinite(people).all(-1)  # B T+1 M
+        pt = (p - people).norm(dim=-1)
+        pt = torch.where(ok, pt, torch.full_like(pt, float("inf")))
+        seg = _segment_min_dist(p[:, :-1], p[:, 1:], people[:, :-1], people[:, 1:])
+        both = ok[:, :-1] & ok[:, 1:]
+        seg = torch.where(both, seg, torch.full_like(seg, float("inf")))
+        d = torch.minimum(pt.amin((-1, -2)), seg.amin((-1, -2)) if seg.numel() else inf)
+        best = torch.minimum(best, d - person_radius)
+    if obstacles is not None and obstacles.shape[-2] > 0:
+        if obstacle_radii is None:
+            obstacle_radii = torch.zeros(obstacles.shape[:-1], dtype=path.dtype, device=path.device)
+        o = obstacles.unsqueeze(1)  # B 1 N 2
+        a, b = path[:, :-1].unsqueeze(-2), path[:, 1:].unsqueeze(-2)
+        seg = _segment_min_dist(a, b, o, o) if path.shape[1] > 1 else (path.unsqueeze(-2) - o).norm(dim=-1)
+        seg = seg - obstacle_radii.unsqueeze(1) - platform_radius
+        ok = torch.isfinite(obstacles).all(-1).unsqueeze(1).expand_as(seg)
+        seg = torch.where(ok, seg, torch.full_like(seg, float("inf")))
+        best = torch.minimum(best, seg.amin((-1, -2)))
+    return best
+
+
+def stalled(path: torch.Tensor, goal: torch.Tensor, dt: float, *, deadlock_time: float, deadlock_progress: float, goal_radius: float) -> torch.Tensor:
+    """``(B)`` bool: some window of ``deadlock_time`` gains less than ``deadlock_progress`` on the goal.
+
+    Only windows that start outside ``goal_radius`` count. With fewer than ``deadlock_time``
+    seconds of path, the whole path is the window.
+    """
+    r = (path - goal.unsqueeze(1)).norm(dim=-1)  # B T+1
+    w = min(max(1, int(round(deadlock_time / dt))), path.shape[1] - 1)
+    if w < 1:
+        return torch.zeros(path.shape[0], dtype=torch.bool, device=path.device)
+    gain = r[:, :-w] - r[:, w:]
+    return ((gain < deadlock_progress) & (r[:, :-w] > goal_radius)).any(-1)
+
+
+def time_to_goal(path: torch.Tensor, goal: torch.Tensor, dt: float, goal_radius: float) -> torch.Tensor:
+    """``(B)`` first time (s after ``t0``) within ``goal_radius`` of the goal, NaN if never.
+
+    Between waypoints the distance is interpolated linearly.
+    """
+    r = (path - goal.unsqueeze(1)).norm(dim=-1)
+    inside = r <= goal_radius
+    first = torch.where(inside.any(-1), inside.float().argmax(-1), torch.full_like(r[:, 0], -1, dtype=torch.long))
+    k = first.clamp_min(1)
+    r_prev = r.gather(1, (k - 1).unsqueeze(1)).squeeze(1)
+    r_k = r.gather(1, k.unsqueeze(1)).squeeze(1)
+    frac = ((r_prev - goal_radius) / (r_prev - r_k).clamp_min(1e-12)).clamp(0.0, 1.0)
+    t = (k - 1 + frac) * dt
+    t = torch.where(first == 0, torch.zeros_like(t), t)
+    return torch.where(first < 0, torch.full_like(t, float("nan")), t)
+
+
+def path_length(path: torch.Tensor) -> torch.Tensor:
+    """``(B)`` polyline length of ``(B x (T+1) x 2)``."""
+    return (path[:, 1:] - path[:, :-1]).norm(dim=-1).sum(-1)
+
+
+# ---------------------------------------------------------------------------------------- metrics
+@dataclass
+class PathMetrics:
+    """Per-episode metrics of one batch of paths (each field ``(B)``)."""
+
+    collision: torch.Tensor
+    min_clearance: torch.Tensor
+    stalled: torch.Tensor
+    deadlock: torch.Tensor
+    mean_dist_human: torch.Tensor
+    final_dist_human: torch.Tensor
+    time_to_goal: torch.Tensor
+    reached_goal: torch.Tensor
+    path_length: torch.Tensor
+    path_length_ratio: torch.Tensor
+
+    def as_lists(self) -> dict[str, list]:
+        return {k: v.tolist() for k, v in self.__dict__.items()}
+
+
+def path_metrics(
+    path: torch.Tensor,
+    *,
+    reference: torch.Tensor,
+    goal: torch.Tensor,
+    dt: float,
+    people: torch.Tensor | None,
+    obstacles: torch.Tensor | None,
+    obstacle_radii: torch.Tensor | None,
+    free_path: torch.Tensor,
+    config: MetricConfig,
+) -> PathMetrics:
+    """All per-episode path metrics (module docstring).
+
+    Args:
+        path, reference: ``(B x (T+1) x 2)`` the shared path and the human's path, same times.
+        goal: ``(B x 2)``.
+        free_path: ``(B)`` bool, a collision-free path exists (for the deadlock rule).
+    """
+    c = config
+    clear = clearance(
+        path, people, obstacles, obstacle_radii, person_radius=c.person_radius, platform_radius=c.platform_radius
+    )
+    st = stalled(path, goal, dt, deadlock_time=c.deadlock_time, deadlock_progress=c.deadlock_progress, goal_radius=c.goal_radius)
+    gap = (path[:, 1:] - reference[:, 1:]).norm(dim=-1)
+    ttg = time_to_goal(path, goal, dt, c.goal_radius)
+    length = path_length(path)
+    ref_len = path_length(reference)
+    ratio = torch.where(ref_len > 1e-6, length / ref_len.clamp_min(1e-6), torch.full_like(length, float("nan")))
+    return PathMetrics(
+        collision=clear < 0,
+        min_clearance=clear,
+        stalled=st,
+        deadlock=st & free_path,
+        mean_dist_human=gap.mean(-1),
+        final_dist_human=gap[:, -1],
+        time_to_goal=ttg,
+        reached_goal=torch.isfinite(ttg),
+        path_length=length,
+        path_length_ratio=ratio,
+    )
+
+
+# ---------------------------------------------------------------------------------------- intent
+def _best_assignment(score: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """``(B x Kh x Kr)`` bool: the pairs of a maximum-score one-to-one matching of valid modes.
+
+    The matching pairs ``min(#valid human, #valid robot)`` modes and maximises the summed score
+    (here the coefficients, scaled by their maximum); it is found exactly by enumerating the
+    injective maps of the smaller side into the larger one, batched (``K <= 7`` per side).
+    """
+    B, Kh, Kr = score.shape
+    transpose = Kh > Kr
+    if transpose:
+        score, valid = score.transpose(1, 2), valid.transpose(1, 2)
+        Kh, Kr = Kr, Kh
+    if Kr > 7:
+        raise ValueError(f"coefficient_ratio enumerates assignments and supports at most 7 modes a side, got {Kr}")
+    # a pair with a padded mode costs `big` so the matching first maximises the valid pairs
+    big = -1e12
+    s = torch.where(valid, score, torch.full_like(score, big))
+    perms = torch.tensor(list(itertools.permutations(range(Kr), Kh)), dtype=torch.long, device=score.device)  # P x Kh
+    rows = torch.arange(Kh, device=score.device)
+    total = s[:, rows.unsqueeze(0), perms].sum(-1)  # B x P
+    best = perms[total.argmax(-1)]  # B x Kh
+    match = torch.zeros_like(valid)
+    match.scatter_(2, best.unsqueeze(-1), True)
+    match &= valid
+    return match.transpose(1, 2) if transpose else match
+
+
+def coefficient_ratio(human: GaussianMixture, robot: GaussianMixture, rule: CoefficientRule = "paper") -> torch.Tensor:
+    r"""Table I's :math:`\mu(Z_{i\neq j}/Z_{i=j})` generalised to any mode sets, ``(B)``.
+
+    The "agreeable" pairs ``i = j`` of the paper's 2 x 2 example become the pairs of the optimal
+    one-to-one assignment of human to robot modes (the ``min(K_h, K_r)`` matched pairs with the
+    largest summed coefficient, padded modes excluded); every other pair is "disagreeable".
+    (Maximising the summed *log* coefficient instead would trade one strongly agreeing pair for
+    two moderately disagreeing ones.)
+    The ratio is (sum of the coefficients of the disagreeable pairs) / (sum over the agreeable
+    pairs). For the Fig. 5 beliefs this is exactly :math:`(c_{LR} + c_{RL}) / (c_{LL} + c_{RR})`;
+    it is 0 when one side has a single mode (no pair is left out) and small when the δ-product
+    is sparse. Computed in log space, returned as a float (may underflow to 0).
+
+    Args:
+        rule: ``"paper"``: :math:`c_{ij} = Z_{ij}^{-1} w^h_i w^R_j`; ``"normalized"``: the exact
+            product constants; ``"agreement"``: :math:`Z_{ij}^{-1}` alone.
+    """
+    t = delta_product_terms(human, robot, "normalized")
+    if rule == "normalized":
+        logc = t.log_normalized
+    elif rule == "paper":
+        logc = human.log_weights.unsqueeze(-1) + robot.log_weights.unsqueeze(-2) - 0.5 * t.mahalanobis
+    else:
+        logc = -0.5 * t.mahalanobis
+    valid = torch.isfinite(human.logits).unsqueeze(-1) & torch.isfinite(robot.logits).unsqueeze(-2)
+    logc = torch.where(valid, logc, torch.full_like(logc, float("-inf")))
+    batch = logc.shape[:-2]
+    Kh, Kr = logc.shape[-2:]
+    lc, vd = logc.reshape(-1, Kh, Kr), valid.reshape(-1, Kh, Kr)
+    top = torch.where(vd, lc, torch.full_like(lc, float("-inf"))).flatten(1).amax(-1)
+    scaled = torch.where(vd, torch.exp(lc - top[:, None, None]), torch.zeros_like(lc))
+    match = _best_assignment(scaled, vd)
+    ninf = torch.full_like(lc, float("-inf"))
+    agree = torch.logsumexp(torch.where(match, lc, ninf).flatten(1), -1)
+    disagree = torch.logsumexp(torch.where(vd & ~match, lc, ninf).flatten(1), -1)
+    return torch.exp(disagree - agree).reshape(batch)
+
+
+def intention_ambiguity(mixture: GaussianMixture, *, weight: float, separation: float, num_channels: int = 2) -> torch.Tensor:
+    """``(B)`` number of distinct non-negligible intentions of a trajectory mixture.
+
+    A mode is non-negligible with weight ``>= weight``; non-negligible modes whose mean paths
+    stay within ``separation`` metres of each other at every waypoint are one intention (they
+    are merged greedily, heaviest first). The episode is ambiguous when either side has more
+    than one intention.
+    """
+    w = mixture.weights
+    keep = (w >= weight) & torch.isfinite(mixture.logits)
+    paths = unflatten_trajectory(mixture.loc, num_channels)  # B K T C
+    sep = (paths.unsqueeze(-3) - paths.unsqueeze(-4)).norm(dim=-1).amax(-1)  # B K K
+    order = torch.argsort(w.masked_fill(~keep, -1.0), dim=-1, descending=True)
+    K = w.shape[-1]
+    flat_keep = keep.reshape(-1, K)
+    flat_sep = sep.reshape(-1, K, K)
+    flat_order = order.reshape(-1, K)
+    rep = torch.zeros_like(flat_keep)  # representatives of distinct intentions
+    for r in range(K):
+        k = flat_order[:, r]
+        kk = flat_keep.gather(1, k[:, None]).squeeze(1)
+        d = flat_sep.gather(1, k[:, None, None].expand(-1, 1, K)).squeeze(1)  # distance to every mode
+        near = (rep & (d < separation)).any(-1)
+        rep.scatter_(1, k[:, None], (kk & ~near)[:, None])
+    return rep.sum(-1).reshape(w.shape[:-1])
+
+
+def best_agreement(human: GaussianMixture, robot: GaussianMixture) -> torch.Tensor:
+    """``(B)`` largest pairwise χ² agreement p-value (the statistic GSC's stop rule uses)."""
+    t = delta_product_terms(human, robot, "normalized")
+    valid = torch.isfinite(human.logits).unsqueeze(-1) & torch.isfinite(robot.logits).unsqueeze(-2)
+    p = chi2_survival(t.mahalanobis, human.event_size)
+    return torch.where(valid, p, torch.zeros_like(p)).flatten(-2).amax(-1)
+
+
+# ---------------------------------------------------------------------------------------- aggregates
+def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion; ``(nan, nan)`` for ``n = 0``."""
+    if n <= 0:
+        return (float("nan"), float("nan"))
+    p = successes / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z / denom * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def mean_interval(values: Sequence[float], z: float = 1.959963984540054) -> tuple[float, float, int]:
+    """``(mean, half width z s / sqrt(n), n)`` over the finite values (NaN mean when none)."""
+    v = [float(x) for x in values if x is not None and math.isfinite(float(x))]
+    n = len(v)
+    if n == 0:
+        return (float("nan"), float("nan"), 0)
+    m = sum(v) / n
+    if n == 1:
+        return (m, float("nan"), 1)
+    var = sum((x - m) ** 2 for x in v) / (n - 1)
+    return (m, z * math.sqrt(var / n), n)

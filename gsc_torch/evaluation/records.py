@@ -1,0 +1,155 @@
+"""Per-episode records on disk: crash-safe, resumable, shardable.
+
+Protocol (one file per chunk, renamed atomically):
+
+* The episodes of a scenario are cut into fixed chunks by their position in the scenario's
+  deterministic episode list (chunk ``i`` = episodes ``[i C, (i+1) C)``, ``C = chunk_size``).
+  Chunk ``i`` of scenario ``s`` is written to ``records/<s>.<i:06d>.jsonl``: every record of
+  every arbiter for those episodes, one JSON object per line, keyed by its ``id``
+  (``<episode key>|<arbiter>``).
+* A chunk is written to a temporary file in the same folder, flushed and fsync'ed, then
+  ``os.replace``-d onto its final name and the folder fsync'ed. A chunk file therefore either
+  exists complete or not at all; a kill leaves at most a ``*.tmp`` file, which is ignored and
+  removed on the next start.
+* Resume: a chunk whose file exists is skipped. Nothing is lost (an unfinished chunk is redone)
+  and nothing is counted twice (each chunk has one file; :meth:`RecordStore.read` also rejects
+  duplicate ids). Since chunks are cut by position, not by what is left, a resumed run computes
+  exactly the batches an uninterrupted run computes.
+* Several processes: process ``r`` of ``W`` takes the chunks with ``i % W == r`` (they share the
+  folder; no two write the same file). The merged records are those of one process, because the
+  batches are the same.
+* The run folder remembers a fingerprint of the resolved configuration (``run.json``); resuming
+  with a different configuration is refused rather than mixing two runs.
+* At the end the chunks are merged, sorted by id, into ``episodes.jsonl`` (atomically too).
+
+Records hold plain JSON values; a NaN is written as ``null``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any, Iterable
+
+__all__ = ["RecordStore", "atomic_write_text", "config_fingerprint", "jsonable"]
+
+
+def jsonable(v: Any) -> Any:
+    """Plain JSON value: floats NaN/inf -> None, tuples -> lists, numpy/torch scalars -> Python."""
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, (bool, int, str)) or v is None:
+        return v
+    if isinstance(v, dict):
+        return {str(k): jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [jsonable(x) for x in v]
+    if hasattr(v, "item"):
+        return jsonable(v.item())
+    return str(v)
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:  # pragma: no cover - platforms without directory fds
+        return
+    try:
+        os.fsync(fd)
+    except OSError:  # pragma: no cover
+        pass
+    finally:
+        os.close(fd)
+
+
+def atomic_write_text(path: str | Path, text: str) -> None:
+    """Write ``text`` to ``path`` so that readers see the old file or the whole new one."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "w", encoding="utf-8") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    _fsync_dir(path.parent)
+
+
+def config_fingerprint(config: dict[str, Any]) -> str:
+    """SHA-256 of a configuration (canonical JSON)."""
+    blob = json.dumps(jsonable(config), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+class RecordStore:
+    """The ``records/`` folder of a run (see the module docstring for the protocol)."""
+
+    def __init__(self, run_dir: str | Path) -> None:
+        self.run_dir = Path(run_dir)
+        self.dir = self.run_dir / "records"
+
+    def prepare(self, fingerprint: str, *, clean: bool = True) -> bool:
+        """Create the folders, check the fingerprint; returns True when resuming a run.
+
+        Raises:
+            RuntimeError: the folder holds records of another configuration.
+        """
+        self.dir.mkdir(parents=True, exist_ok=True)
+        meta = self.run_dir / "run.json"
+        resuming = False
+        if meta.exists():
+            old = json.loads(meta.read_text()).get("fingerprint")
+            has_records = any(self.dir.glob("*.jsonl"))
+            if old != fingerprint and has_records:
+                raise RuntimeError(
+                    f"run folder {self.run_dir} holds records of another configuration "
+                    f"(fingerprint {str(old)[:12]} != {fingerprint[:12]}); use a new run_dir or delete it"
+                )
+            resuming = has_records
+        if clean:
+            for tmp in self.dir.glob(".*.tmp"):
+                tmp.unlink(missing_ok=True)
+        atomic_write_text(meta, json.dumps({"fingerprint": fingerprint}, indent=2) + "\n")
+        return resuming
+
+    def chunk_path(self, scenario: str, index: int) -> Path:
+        return self.dir / f"{scenario}.{index:06d}.jsonl"
+
+    def done(self, scenario: str, index: int) -> bool:
+        return self.chunk_path(scenario, index).exists()
+
+    def write_chunk(self, scenario: str, index: int, records: Iterable[dict[str, Any]]) -> Path:
+        """Atomically write one chunk's records."""
+        path = self.chunk_path(scenario, index)
+        text = "".join(json.dumps(jsonable(r), sort_keys=True, allow_nan=False) + "\n" for r in records)
+        atomic_write_text(path, text)
+        return path
+
+    def read(self) -> list[dict[str, Any]]:
+        """Every record of every chunk, sorted by id.
+
+        Raises:
+            ValueError: a line is not JSON, or an id appears twice.
+        """
+        out: dict[str, dict[str, Any]] = {}
+        for path in sorted(self.dir.glob("*.jsonl")):
+            with open(path, encoding="utf-8") as f:
+                for n, line in enumerate(f, 1):
+                    try:
+                        rec = json.loads(line)
+                    except json.JSONDecodeError as e:
+                        raise ValueError(f"{path.name}:{n}: not a JSON record ({e})") from None
+                    rid = rec["id"]
+                    if rid in out:
+                        raise ValueError(f"{path.name}:{n}: duplicate record id {rid!r}")
+                    out[rid] = rec
+        return [out[k] for k in sorted(out)]
+
+    def merge(self, name: str = "episodes.jsonl") -> tuple[Path, list[dict[str, Any]]]:
+        """Write all records, sorted by id, to ``<run_dir>/<name>`` (atomically)."""
+        recs = self.read()
+        path = self.run_dir / name
+        atomic_write_text(path, "".join(json.dumps(r, sort_keys=True) + "\n" for r in recs))
+        return path, recs
