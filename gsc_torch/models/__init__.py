@@ -26,3 +26,22 @@ __all__ += [
     "winding_angles",
 ]
 # --- end robot model ----------------------------------------------------------------------
+
+# --- human model (intent GP mixture + plain checkpoints) -----------------------------------
+from .human import KERNELS, HumanFrame, HumanIntentModel, HumanIntentTracker, synthetic_walks  # noqa: E402
+from .human_checkpoint import CheckpointError, load_checkpoint, save_checkpoint  # noqa: E402
+from .human_kmeans import KMeansResult, kmeans  # noqa: E402
+
+__all__ += [
+    "CheckpointError",
+    "HumanFrame",
+    "HumanIntentModel",
+    "HumanIntentTracker",
+    "KERNELS",
+    "KMeansResult",
+    "kmeans",
+    "load_checkpoint",
+    "save_checkpoint",
+    "synthetic_walks",
+]
+# --- end human model ----------------------------------------------------------------------

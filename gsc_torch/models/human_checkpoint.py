@@ -1,0 +1,153 @@
+"""Plain-torch checkpoints of :class:`~gsc_torch.models.human.HumanIntentModel` (no Lightning).
+
+The file is a ``torch.save`` of a plain dict, loadable with ``torch.load(weights_only=True)``::
+
+    {
+        "format": "gsc_torch.human_intent",
+        "version": 1,
+        "config": {...},                     # constructor arguments, plain values
+        "state": {name: tensor, ...},        # the model's state_dict: learned tensors only
+        "scene_goals": {scene: {"goals": (G x 2), "log_prior": (G,)}},
+        "meta": {...},                       # free-form plain values (training scenes, ...)
+    }
+
+Only learned parameters are stored (mode offsets, frequencies, kernel hyper-parameters, goal
+statistics, per-scene goals): never any recording. Loading::
+
+    from gsc_torch.models import HumanIntentModel
+    model = HumanIntentModel.from_checkpoint("checkpoints/human_eth_ucy.pt")
+    mixture = model.predict(obs)
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from .human import HumanIntentModel
+
+__all__ = ["CheckpointError", "save_checkpoint", "load_checkpoint", "checkpoint_dict", "model_from_dict", "FORMAT", "VERSION"]
+
+FORMAT = "gsc_torch.human_intent"
+VERSION = 1
+
+
+class CheckpointError(ValueError):
+    """A human-model checkpoint is unreadable, corrupt or incompatible (names the path and why)."""
+
+
+def checkpoint_dict(model: HumanIntentModel, meta: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The plain dict stored by :func:`save_checkpoint` (tensors detached, cloned, on CPU)."""
+    return {
+        "format": FORMAT,
+        "version": VERSION,
+        "config": model.config(),
+        "state": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
+        "scene_goals": {
+            s: {"goals": g.detach().cpu().clone(), "log_prior": lp.detach().cpu().clone()}
+            for s, (g, lp) in model.scene_goals.items()
+        },
+        "meta": dict(meta or {}),
+    }
+
+
+def save_checkpoint(model: HumanIntentModel, path: str | os.PathLike[str], meta: dict[str, Any] | None = None) -> Path:
+    """Write ``model`` to ``path`` atomically (temporary file in the same folder, then ``os.replace``).
+
+    Returns the path written.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    data = checkpoint_dict(model, meta)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            torch.save(data, fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def _fail(path: Any, problem: str) -> CheckpointError:
+    return CheckpointError(f"checkpoint {str(path)!r}: {problem}")
+
+
+def model_from_dict(data: Any, path: Any = "<dict>", map_location: str | torch.device = "cpu") -> HumanIntentModel:
+    """Rebuild a model from a checkpoint dict, checking format, version, keys and shapes."""
+    if not isinstance(data, dict):
+        raise _fail(path, f"expected a dict, got {type(data).__name__}")
+    for key in ("format", "version", "config", "state"):
+        if key not in data:
+            raise _fail(path, f"missing key {key!r}")
+    if data["format"] != FORMAT:
+        raise _fail(path, f"format is {data['format']!r}, expected {FORMAT!r}")
+    if data["version"] != VERSION:
+        raise _fail(path, f"unsupported version {data['version']!r} (this gsc_torch reads version {VERSION})")
+    cfg, state = data["config"], data["state"]
+    if not isinstance(cfg, dict) or not isinstance(state, dict):
+        raise _fail(path, "'config' and 'state' must be dicts")
+    try:
+        model = HumanIntentModel(**cfg)
+    except (TypeError, ValueError) as e:
+        raise _fail(path, f"invalid config: {e}") from None
+    expected = model.state_dict()
+    missing = sorted(set(expected) - set(state))
+    unexpected = sorted(set(state) - set(expected))
+    if missing:
+        raise _fail(path, f"missing key(s) in 'state': {missing}")
+    if unexpected:
+        raise _fail(path, f"unexpected key(s) in 'state': {unexpected}")
+    for k, ref in expected.items():
+        v = state[k]
+        if not isinstance(v, torch.Tensor):
+            raise _fail(path, f"state[{k!r}] is a {type(v).__name__}, expected a tensor")
+        if v.shape != ref.shape:
+            raise _fail(path, f"shape mismatch for {k!r}: checkpoint {tuple(v.shape)}, model {tuple(ref.shape)}")
+        if v.dtype != ref.dtype:
+            raise _fail(path, f"dtype mismatch for {k!r}: checkpoint {v.dtype}, model {ref.dtype}")
+    model.load_state_dict(state, strict=True)
+    goals = data.get("scene_goals", {})
+    if not isinstance(goals, dict):
+        raise _fail(path, "'scene_goals' must be a dict")
+    for scene, entry in goals.items():
+        if not isinstance(entry, dict) or "goals" not in entry or "log_prior" not in entry:
+            raise _fail(path, f"scene_goals[{scene!r}] must hold 'goals' and 'log_prior'")
+        g, lp = entry["goals"], entry["log_prior"]
+        if not (isinstance(g, torch.Tensor) and isinstance(lp, torch.Tensor)) or g.dim() != 2 or g.shape[-1] != 2 or lp.shape != g.shape[:1]:
+            raise _fail(path, f"scene_goals[{scene!r}] has bad shapes (goals must be (G x 2), log_prior (G,))")
+        model.scene_goals[str(scene)] = (g.to(torch.float64), lp.to(torch.float64))
+    model.checkpoint_meta = dict(data.get("meta", {}))  # type: ignore[attr-defined]
+    # no .eval(): the model has no train/eval-dependent layers, and gpytorch constraints share
+    # one transform module between all kernels, so eval() here would flip it for every model
+    return model.to(map_location)
+
+
+def load_checkpoint(path: str | os.PathLike[str], map_location: str | torch.device = "cpu") -> HumanIntentModel:
+    """Load a :class:`HumanIntentModel` written by :func:`save_checkpoint`.
+
+    Uses ``torch.load(weights_only=True)``: the file can only hold tensors and plain values.
+
+    Raises:
+        CheckpointError: the file is missing, truncated / not a torch file, or holds a dict of
+            another format, version, missing keys or mismatched shapes.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise _fail(path, "no such file")
+    try:
+        data = torch.load(p, map_location="cpu", weights_only=True)
+    except Exception as e:  # truncated zip, pickle refused by weights_only, garbage
+        raise _fail(path, f"cannot be read ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})") from e
+    return model_from_dict(data, path, map_location)

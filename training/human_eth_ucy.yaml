@@ -1,0 +1,46 @@
+# Human intent model trained on EVERY ETH/UCY scene: reproduces checkpoints/human_eth_ucy.pt.
+#   gsc-train fit --config training/human_eth_ucy.yaml
+# Data: GSC_DATA_ROOT (or --data.data_root) must point at the folder holding eth_ucy/.
+# The run directory (runs/human_eth_ucy/version_N/) receives config.yaml, metrics.csv and the Lightning
+# checkpoint; the plain checkpoint (loadable without Lightning) goes to checkpoints/human_eth_ucy.pt.
+seed_everything: 0
+trainer:
+  accelerator: cpu
+  devices: 1
+  max_epochs: 4
+  log_every_n_steps: 1
+  check_val_every_n_epoch: 4
+  num_sanity_val_steps: 0
+  enable_progress_bar: true
+  enable_model_summary: false
+  logger:
+    class_path: lightning.pytorch.loggers.CSVLogger
+    init_args:
+      save_dir: runs
+      name: human_eth_ucy
+  callbacks:
+    - class_path: gsc_torch.training.checkpoint.ExportHumanModel
+      init_args:
+        path: checkpoints/human_eth_ucy.pt
+model:
+  speed_edges: [0.3, 0.9]
+  modes_per_bin: 5
+  kernel: matern12
+  max_modes: 5
+  prune_threshold: 0.001
+  min_speed: 0.2
+  goal_blend_time: 1.5
+  noise_floor: 0.0001
+  num_goals: 6
+  goal_radius: 2.0
+  lbfgs_max_iter: 25
+  kmeans_restarts: 3
+  seed: 0
+data:
+  test_scene: null   # train on eth, hotel, univ, zara1, zara2, zara3, uni_examples
+  data_root: null
+  obs_len: 8
+  pred_len: 12
+  dt: 0.4
+  include_extras: true
+  eval_batch_size: 4096
