@@ -22,6 +22,7 @@ from typing import Literal
 import torch
 
 from .arbitration import Arbiter, ArbitrationResult, chi2_survival
+from .linalg import cholesky_solve, psd_safe_cholesky
 from .mixture import GaussianMixture
 from .modes import find_modes
 from .product import _align
@@ -141,11 +142,11 @@ class MixtureLinearBlendArbiter(Arbiter):
         ih, mh, ch = _top(human, self.mode)
         ir, mr, cr = _top(robot, self.mode)
         S = ch + cr
-        L = torch.linalg.cholesky(S)
+        L = psd_safe_cholesky(S, name="human + robot covariance")
         C = S.shape[-3]
         diff = (mh - mr).reshape(*mh.shape[:-1], C, -1).unsqueeze(-1)
-        command = mr + _block_matvec(cr, torch.cholesky_solve(diff, L).squeeze(-1).reshape(mh.shape))
-        cov = ch @ torch.cholesky_solve(cr, L)
+        command = mr + _block_matvec(cr, cholesky_solve(diff, L).squeeze(-1).reshape(mh.shape))
+        cov = ch @ cholesky_solve(cr, L)
         return _result(human, robot, ih, ir, command, 0.5 * (cov + cov.transpose(-1, -2)))
 
 

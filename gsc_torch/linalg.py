@@ -17,7 +17,7 @@ import torch
 from ._validation import describe, first_index
 from .errors import NotPSDError, NumericalWarning
 
-__all__ = ["psd_safe_cholesky", "default_jitter", "block_mahalanobis", "block_half_log_det"]
+__all__ = ["psd_safe_cholesky", "cholesky_solve", "default_jitter", "block_mahalanobis", "block_half_log_det"]
 
 
 def default_jitter(dtype: torch.dtype) -> float:
@@ -50,6 +50,10 @@ def psd_safe_cholesky(
     Under ``torch.compile`` / ``torch.export`` no data-dependent check can run: the factor is
     returned as computed (failures surface as NaN). Validate inputs eagerly first in that case.
     """
+    if matrix.shape[-1] == 2 and not _is_tracing():
+        L2 = _cholesky_2x2(matrix)
+        if L2 is not None:
+            return L2
     L, info = torch.linalg.cholesky_ex(matrix)
     if _is_tracing():
         return L
@@ -78,6 +82,37 @@ def psd_safe_cholesky(
         f"{name} is not positive definite at {bad}, even after adding jitter "
         f"{jitter * 10.0 ** (max_tries - 1):.1e}; check that it is a valid covariance"
     )
+
+
+def _cholesky_2x2(matrix: torch.Tensor) -> torch.Tensor | None:
+    """Closed-form factor of ``(... x 2 x 2)`` SPD matrices (elementwise: LAPACK's per-matrix call
+    overhead dominates at this size); ``None`` if any matrix is not PD, so the caller falls back to
+    the jittered path with its diagnostics."""
+    # the off-diagonal as the mean of both triangles: gradients come out symmetric, as LAPACK's do
+    a, b, c = matrix[..., 0, 0], 0.5 * (matrix[..., 1, 0] + matrix[..., 0, 1]), matrix[..., 1, 1]
+    l11 = a.clamp_min(0).sqrt()
+    l21 = b / l11
+    r = c - l21 * l21
+    if not bool(((a > 0) & (r > 0)).all()):
+        return None
+    l22 = r.sqrt()
+    zero = torch.zeros_like(a)
+    return torch.stack([torch.stack([l11, zero], -1), torch.stack([l21, l22], -1)], -2)
+
+
+def cholesky_solve(rhs: torch.Tensor, scale_tril: torch.Tensor) -> torch.Tensor:
+    """``(L L^T)^{-1} rhs`` for ``rhs (... x n x k)``, ``scale_tril (... x n x n)`` (broadcast).
+
+    Same as ``torch.cholesky_solve``; ``n = 2`` is solved in closed form (elementwise).
+    """
+    if scale_tril.shape[-1] != 2:
+        return torch.cholesky_solve(rhs, scale_tril)
+    l11, l21, l22 = scale_tril[..., 0, 0, None], scale_tril[..., 1, 0, None], scale_tril[..., 1, 1, None]
+    y1 = rhs[..., 0, :] / l11
+    y2 = (rhs[..., 1, :] - l21 * y1) / l22
+    x2 = y2 / l22
+    x1 = (y1 - l21 * x2) / l11
+    return torch.stack([x1, x2], -2)
 
 
 def block_mahalanobis(diff: torch.Tensor, scale_tril: torch.Tensor) -> torch.Tensor:

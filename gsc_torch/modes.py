@@ -14,7 +14,7 @@ from typing import NamedTuple
 
 import torch
 
-from .linalg import LOG_2PI, block_half_log_det
+from .linalg import LOG_2PI, block_half_log_det, cholesky_solve
 from .mixture import GaussianMixture
 
 __all__ = ["ModeSearchResult", "find_modes"]
@@ -88,7 +88,7 @@ def find_modes(
         A = torch.einsum("ak,akcij->acij", r, prec_f[o])
         b = torch.einsum("ak,akci->aci", r, prec_mu_f[o])
         LA, _ = torch.linalg.cholesky_ex(A)
-        new = torch.cholesky_solve(b.unsqueeze(-1), LA).squeeze(-1)
+        new = cholesky_solve(b.unsqueeze(-1), LA).squeeze(-1)
         step = (new - pts).detach().abs().amax((-1, -2))
         flat = flat.index_copy(0, active, new)
         active = active[step > tol * (1.0 + new.detach().abs().amax((-1, -2)))]

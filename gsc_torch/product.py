@@ -35,7 +35,7 @@ from typing import Literal, NamedTuple
 import torch
 
 from .errors import IncompatibleMixturesError
-from .linalg import LOG_2PI, block_half_log_det, psd_safe_cholesky
+from .linalg import LOG_2PI, block_half_log_det, cholesky_solve, psd_safe_cholesky
 from .mixture import GaussianMixture
 
 __all__ = ["delta_product", "DeltaProductTerms", "delta_product_terms", "Coefficient"]
@@ -108,7 +108,7 @@ def _pairwise(human: GaussianMixture, robot: GaussianMixture, coefficient: Coeff
     S = human.block_covariance.unsqueeze(-4) + robot.block_covariance.unsqueeze(-5)  # ... Kh Kr C n n
     L = psd_safe_cholesky(S, name="human + robot covariance", batch_ndim=len(human.batch_shape))
     diff = human.loc_blocks.unsqueeze(-3) - robot.loc_blocks.unsqueeze(-4)  # ... Kh Kr C n
-    s_inv_diff = torch.cholesky_solve(diff.unsqueeze(-1), L)
+    s_inv_diff = cholesky_solve(diff.unsqueeze(-1), L)
     maha = (diff.unsqueeze(-1) * s_inv_diff).sum((-1, -2, -3))
     log_w = human.log_weights.unsqueeze(-1) + robot.log_weights.unsqueeze(-2)
     log_norm = log_w - 0.5 * (maha + D * LOG_2PI) - block_half_log_det(L)
@@ -138,7 +138,7 @@ def _blend(pw: _Pairwise, index: torch.Tensor | None = None) -> tuple[torch.Tens
         sid = sid.gather(-4, index[..., None, None, None].expand(*index.shape, C, n, 1))
         mu_r = mu_r.gather(-3, index[..., None, None].expand(*index.shape, C, n))
     loc = (mu_r + (cov_r @ sid).squeeze(-1)).reshape(*mu_r.shape[:-2], D)
-    cov = cov_h @ torch.cholesky_solve(cov_r, L)
+    cov = cov_h @ cholesky_solve(cov_r, L)
     return loc, 0.5 * (cov + cov.transpose(-1, -2))
 
 
