@@ -315,9 +315,14 @@ class HumanIntentModel(nn.Module):
         """
         if obs.dim() != 3 or obs.shape[-1] != 2:
             raise ValueError(f"obs must have shape (B x T_obs x 2), got {tuple(obs.shape)}")
+        if not obs.is_floating_point():
+            raise ValueError(f"obs must be a floating-point tensor (NaN marks a missing row), got {obs.dtype}")
+        if bool(torch.isinf(obs).any()):
+            bad = torch.isinf(obs).nonzero()[0].tolist()
+            raise ValueError(f"obs contains inf at [agent {bad[0]}, step {bad[1]}]; mark a missing row with NaN")
         o = obs.to(torch.float64)
         B, To, _ = o.shape
-        valid = torch.isfinite(o).all(-1)
+        valid = ~torch.isnan(o).any(-1)
         if not bool(valid.any(-1).all()):
             bad = int((~valid.any(-1)).nonzero()[0, 0])
             raise ValueError(f"obs[{bad}] has no valid (finite) observation")

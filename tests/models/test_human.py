@@ -295,3 +295,15 @@ def test_shipped_checkpoint_loads_and_is_small() -> None:
     assert set(m.scene_goals) == set(m.checkpoint_meta["train_scenes"])
     gm = m.predict(_walker(1.2, 0.5).float(), scene="zara1")
     assert gm.dtype == torch.float32 and bool(torch.isfinite(gm.loc).all())
+
+
+def test_predict_rejects_inf_and_integer_obs():
+    from gsc_torch.models import HumanIntentModel
+
+    model = HumanIntentModel.from_checkpoint(Path(__file__).resolve().parents[2] / "checkpoints" / "human_eth_ucy.pt")
+    obs = torch.stack([torch.zeros(8), torch.linspace(0.0, 2.8, 8)], -1)[None].repeat(2, 1, 1)
+    obs[1, 3, 0] = float("inf")
+    with pytest.raises(ValueError, match=r"inf at \[agent 1, step 3\]"):
+        model.predict(obs)
+    with pytest.raises(ValueError, match="floating-point"):
+        model.predict(obs.long())
