@@ -378,14 +378,12 @@ class GaussianMixture:
 
     def select(self, index: torch.Tensor, logits: torch.Tensor | None = None) -> "GaussianMixture":
         """Keep components ``index (... x k)`` (gathered per batch element), optionally new logits."""
-        k = index.shape[-1]
         C, n = self.num_blocks, self.event_size // self.num_blocks
         new_logits = self._logits.gather(-1, index) if logits is None else logits
         loc = self._loc.gather(-2, index[..., None].expand(*index.shape, self.event_size))
         gi = index[..., None, None, None].expand(*index.shape, C, n, n)
         cov = None if self._cov is None else self._cov.gather(-4, gi)
         tril = None if self._tril is None else self._tril.gather(-4, gi)
-        del k
         return GaussianMixture._raw(new_logits, loc, cov, tril)
 
     def __getitem__(self, index: Any) -> "GaussianMixture":

@@ -155,3 +155,14 @@ def test_negative_weights_rejected():
 def test_exactly_one_covariance():
     with pytest.raises(InvalidMixtureError, match="exactly one"):
         GaussianMixture(torch.zeros(2), torch.zeros(2, 2))
+
+
+def test_select_components_per_batch_element():
+    gm = random_mixture((3,), K=4, D=2)
+    index = torch.tensor([[0, 2], [3, 1], [1, 1]])
+    sub = gm.select(index)
+    x = torch.randn(5, 3, 2, dtype=torch.float64)
+    for b in range(3):
+        i = index[b]
+        ref = GaussianMixture(gm.logits[b, i], gm.loc[b, i], covariance_matrix=gm.covariance_matrix[b, i])
+        assert_close(sub[b].log_prob(x[:, b]), ref.log_prob(x[:, b]), f"selected components of element {b}")
