@@ -16,9 +16,9 @@ scenarios:
       min_speed: 0.2
       max_episodes_per_scene: 4000
       crowd_forecast: constant_velocity
-      human_model:   # the shipped learned model (trained on all ETH/UCY scenes: in-sample here)
+      human_model:   # leave-one-scene-out model: trained without eth (out-of-sample here)
         class_path: gsc_torch.evaluation.HumanCheckpoint
-        init_args: {path: checkpoints/human_eth_ucy.pt}
+        init_args: {path: checkpoints/human_loo_eth.pt}
       robot_speed: operator
       robot_model:
         class_path: gsc_torch.models.RobotIntentModel

@@ -4,6 +4,8 @@
 # Data: GSC_DATA_ROOT (or --data.data_root) must point at the folder holding eth_ucy/.
 # The run directory (runs/human_loo/version_N/) receives config.yaml, metrics.csv, the Lightning
 # checkpoint and human_model.pt (the plain checkpoint, loadable without Lightning).
+# The shipped checkpoints/human_loo_<scene>.pt (used by configs/crowd_<scene>.yaml, out-of-sample)
+# are that human_model.pt for --data.test_scene=<scene>, <scene> in eth, hotel, univ, zara1, zara2.
 seed_everything: 0
 trainer:
   accelerator: cpu

@@ -266,7 +266,8 @@ class HumanCheckpoint(nn.Module):
             raise FileNotFoundError(f"human_model.init_args.path: checkpoint {str(path)!r} not found")
         self.path = str(path)
         self.model = HumanIntentModel.from_checkpoint(p)
-        self.model.eval()
+        # no .eval(): the model has no train/eval-dependent layers, and gpytorch constraints share one
+        # transform module, so eval() here would put every later Lightning fit "in eval mode"
 
     @property
     def scene_goals(self) -> dict:
