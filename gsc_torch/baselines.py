@@ -22,7 +22,7 @@ from typing import Literal
 import torch
 
 from .arbitration import Arbiter, ArbitrationResult, chi2_survival
-from .linalg import cholesky_solve, psd_safe_cholesky
+from .linalg import block_mahalanobis, cholesky_solve, psd_safe_cholesky
 from .mixture import GaussianMixture
 from .modes import find_modes
 from .product import _align
@@ -114,11 +114,10 @@ class SwitchingArbiter(Arbiter):
         human, robot = _align(human, robot)
         ih, mh, ch = _top(human, self.mode)
         ir, mr, cr = _top(robot, self.mode)
-        diff = mh - mr
         S = ch + cr
         C = S.shape[-3]
-        db = diff.reshape(*diff.shape[:-1], C, -1).unsqueeze(-1)
-        maha = (db * torch.linalg.solve(S, db)).sum((-1, -2, -3))
+        diff = (mh - mr).reshape(*mh.shape[:-1], C, -1)
+        maha = block_mahalanobis(diff, psd_safe_cholesky(S, name="human + robot covariance"))
         override = chi2_survival(maha, human.event_size) < self.agreement_level
         command = torch.where(override.unsqueeze(-1), mr, mh)
         cov = torch.where(override[..., None, None, None], cr, ch)
@@ -176,8 +175,8 @@ class PolicyBlendArbiter(Arbiter):
         alpha = self.max_assist * ((conf - self.threshold) / (1.0 - self.threshold)).clamp(0.0, 1.0)
         C = ch.shape[-3]
         S = ch.unsqueeze(-4) + robot.block_covariance  # ... Kr C n n
-        diff = (mh.unsqueeze(-2) - robot.loc).reshape(*robot.loc.shape[:-1], C, -1).unsqueeze(-1)
-        maha = (diff * torch.linalg.solve(S, diff)).sum((-1, -2, -3))
+        diff = (mh.unsqueeze(-2) - robot.loc).reshape(*robot.loc.shape[:-1], C, -1)
+        maha = block_mahalanobis(diff, psd_safe_cholesky(S, name="human + robot covariance"))
         maha = maha.masked_fill(~torch.isfinite(robot.logits), float("inf"))
         ir = maha.argmin(-1)
         mr, cr = _pick(robot, ir)

@@ -14,7 +14,7 @@ from typing import NamedTuple
 
 import torch
 
-from .linalg import LOG_2PI, block_half_log_det, cholesky_solve
+from .linalg import cholesky_solve
 from .mixture import GaussianMixture
 
 __all__ = ["ModeSearchResult", "find_modes"]
@@ -26,15 +26,6 @@ class ModeSearchResult(NamedTuple):
     modes: torch.Tensor
     log_prob: torch.Tensor
     iterations: int
-
-
-def _pairwise_component_log_prob(
-    x: torch.Tensor, mu: torch.Tensor, tril: torch.Tensor, half_logdet: torch.Tensor, D: int
-) -> torch.Tensor:
-    # x: ... S C n ; mu: ... K C n ; tril: ... K C n n  -> ... S K
-    diff = x.unsqueeze(-3) - mu.unsqueeze(-4)
-    z = torch.linalg.solve_triangular(tril.unsqueeze(-5), diff.unsqueeze(-1), upper=False).squeeze(-1)
-    return -0.5 * (z.pow(2).sum((-1, -2)) + D * LOG_2PI) - half_logdet.unsqueeze(-2)
 
 
 def find_modes(
@@ -62,7 +53,6 @@ def find_modes(
     n = D // C
     mu = mixture.loc_blocks
     tril = mixture.block_scale_tril
-    half_logdet = block_half_log_det(tril)
     log_w = mixture.log_weights
     prec = torch.cholesky_inverse(tril)
     prec_mu = (prec @ mu.unsqueeze(-1)).squeeze(-1)
@@ -74,16 +64,15 @@ def find_modes(
     # are independent of what else is batched, and converged points cost nothing).
     flat = x.expand(*batch, S, C, n).reshape(P * S, C, n)
     mu_f, tril_f = mu.reshape(P, K, C, n), tril.reshape(P, K, C, n, n)
-    hl_f, lw_f = half_logdet.reshape(P, K), log_w.reshape(P, K)
+    lw_f = log_w.reshape(P, K)
     prec_f, prec_mu_f = prec.reshape(P, K, C, n, n), prec_mu.reshape(P, K, C, n)
     owner = torch.arange(P, device=mu.device).repeat_interleave(S)
     active = torch.arange(P * S, device=mu.device)
     it = 0
     for it in range(1, max_iter + 1):
         pts, o = flat[active], owner[active]
-        diff = pts.unsqueeze(-3) - mu_f[o]  # A K C n
-        z = torch.linalg.solve_triangular(tril_f[o], diff.unsqueeze(-1), upper=False).squeeze(-1)
-        lp = -0.5 * z.pow(2).sum((-1, -2)) - hl_f[o] + lw_f[o]
+        per_point = GaussianMixture._raw(lw_f[o], mu_f[o].reshape(-1, K, D), None, tril_f[o])
+        lp = per_point.component_log_prob(pts.reshape(-1, D)) + lw_f[o]  # A K
         r = torch.softmax(lp, dim=-1)  # A K
         A = torch.einsum("ak,akcij->acij", r, prec_f[o])
         b = torch.einsum("ak,akci->aci", r, prec_mu_f[o])
@@ -94,6 +83,6 @@ def find_modes(
         active = active[step > tol * (1.0 + new.detach().abs().amax((-1, -2)))]
         if active.numel() == 0:
             break
-    x = flat.reshape(*batch, S, C, n)
-    lp = _pairwise_component_log_prob(x, mu, tril, half_logdet, D) + log_w.unsqueeze(-2)
-    return ModeSearchResult(x.reshape(*x.shape[:-2], D), torch.logsumexp(lp, dim=-1), it)
+    x = flat.reshape(*batch, S, D)
+    log_prob = mixture.log_prob(x.movedim(-2, 0)).movedim(0, -1)  # ... S
+    return ModeSearchResult(x, log_prob, it)

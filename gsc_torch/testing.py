@@ -3,20 +3,16 @@
 * :data:`BATCH_SHAPES` / :data:`DTYPES`: the grid every core check runs over;
 * :func:`assert_close` compares with dtype-aware tolerances and says what differed and where;
 * :func:`random_spd` / :func:`random_mixture` build well-conditioned random problems;
-* :func:`find_data_root` locates the ETH/UCY recordings from ``GSC_DATA_ROOT``.
 """
 
 from __future__ import annotations
-
-import os
-from pathlib import Path
 
 import numpy as np
 import torch
 
 from .mixture import GaussianMixture
 
-__all__ = ["BATCH_SHAPES", "DTYPES", "TOLERANCES", "assert_close", "random_spd", "random_mixture", "find_data_root"]
+__all__ = ["BATCH_SHAPES", "DTYPES", "TOLERANCES", "assert_close", "random_spd", "random_mixture"]
 
 BATCH_SHAPES = [(), (3,), (2, 3)]
 DTYPES = [torch.float32, torch.float64]
@@ -64,11 +60,3 @@ def random_mixture(
         return GaussianMixture(logits, loc, covariance_matrix=random_spd((*batch_shape, K), D, dtype, scale))
     cov = random_spd((*batch_shape, K, blocks), D // blocks, dtype, scale)
     return GaussianMixture(logits, loc, block_covariance=cov)
-
-
-def find_data_root() -> Path | None:
-    """The ETH/UCY data folder from ``GSC_DATA_ROOT`` (None when absent)."""
-    root = os.environ.get("GSC_DATA_ROOT")
-    if root and (Path(root) / "eth_ucy").is_dir():
-        return Path(root)
-    return None
