@@ -14,7 +14,7 @@ from typing import NamedTuple
 
 import torch
 
-from .linalg import cholesky_solve
+from .linalg import block_half_log_det, block_mahalanobis, cholesky_solve
 from .mixture import GaussianMixture
 
 __all__ = ["ModeSearchResult", "find_modes"]
@@ -64,15 +64,15 @@ def find_modes(
     # are independent of what else is batched, and converged points cost nothing).
     flat = x.expand(*batch, S, C, n).reshape(P * S, C, n)
     mu_f, tril_f = mu.reshape(P, K, C, n), tril.reshape(P, K, C, n, n)
-    lw_f = log_w.reshape(P, K)
+    lw_f, hl_f = log_w.reshape(P, K), block_half_log_det(tril).reshape(P, K)
     prec_f, prec_mu_f = prec.reshape(P, K, C, n, n), prec_mu.reshape(P, K, C, n)
     owner = torch.arange(P, device=mu.device).repeat_interleave(S)
     active = torch.arange(P * S, device=mu.device)
     it = 0
     for it in range(1, max_iter + 1):
         pts, o = flat[active], owner[active]
-        per_point = GaussianMixture._raw(lw_f[o], mu_f[o].reshape(-1, K, D), None, tril_f[o])
-        lp = per_point.component_log_prob(pts.reshape(-1, D)) + lw_f[o]  # A K
+        # log w_k + log N(x | mu_k, Sigma_k) up to the shared constant (softmax drops it)
+        lp = lw_f[o] - hl_f[o] - 0.5 * block_mahalanobis(pts.unsqueeze(-3) - mu_f[o], tril_f[o])  # A K
         r = torch.softmax(lp, dim=-1)  # A K
         A = torch.einsum("ak,akcij->acij", r, prec_f[o])
         b = torch.einsum("ak,akci->aci", r, prec_mu_f[o])
