@@ -9,11 +9,13 @@ Run it from a config with ``gsc-eval --config configs/<name>.yaml`` (:mod:`.cli`
     print(ev.run()["summary"])
 
 Modules: :mod:`.scenarios` (episodes and rollouts), :mod:`.intent` (closed-form intent models and
-checkpoint loading), :mod:`.metrics` (per-episode metrics, intervals), :mod:`.records`
+checkpoint loading), :mod:`.beliefs` (what the robot may know: learned destinations), :mod:`.metrics` (per-episode
+metrics, intervals), :mod:`.stats` (paired, clustered statistics), :mod:`.records`
 (crash-safe resumable records), :mod:`.summary` (Table-I-style Markdown), :mod:`.plots` (PNG),
 :mod:`.runner` (:class:`Evaluation`), :mod:`.cli` (``gsc-eval``).
 """
 
+from .beliefs import LeaveOneSceneOutHumanModel
 from .intent import ConstantTurnHumanModel, DetourRobotModel, HumanCheckpoint, trajectory_covariance
 from .metrics import MetricConfig, coefficient_ratio, intention_ambiguity, mean_interval, path_metrics, wilson_interval
 from .records import RecordStore
@@ -21,6 +23,7 @@ from .runner import HUMAN_REFERENCE, Evaluation
 from .scenarios import (
     ClosedLoopScenario,
     CrowdReplayScenario,
+    SocialForceCrowd,
     DegradedTeleopScenario,
     EpisodeBatch,
     EpisodeSpec,
@@ -29,7 +32,8 @@ from .scenarios import (
     RunContext,
     Scenario,
 )
-from .summary import aggregate, markdown_summary
+from .stats import cluster_bootstrap, mcnemar_exact, paired_difference
+from .summary import markdown_summary, summary_json
 
 __all__ = [
     "Evaluation",
@@ -54,6 +58,11 @@ __all__ = [
     "wilson_interval",
     "mean_interval",
     "RecordStore",
-    "aggregate",
+    "summary_json",
     "markdown_summary",
+    "mcnemar_exact",
+    "cluster_bootstrap",
+    "paired_difference",
+    "SocialForceCrowd",
+    "LeaveOneSceneOutHumanModel",
 ]

@@ -5,32 +5,45 @@ Shapes: ``B`` episodes, ``T`` waypoints, ``M`` people, ``N`` static obstacles. A
 ``t0 + k dt``, ``k = 1..T``. People are ``(B x (T+1) x M x 2)`` at the same times, NaN where a
 person is not recorded (or is padding).
 
-Definitions (all configurable through :class:`MetricConfig`):
+Definitions (thresholds in :class:`MetricConfig`, printed in every summary):
 
-* **collision** — the path comes closer than ``person_radius`` to a person, or closer than
-  ``platform_radius + r_n`` to a static obstacle ``n`` of radius ``r_n``. Distances are exact
-  for the piecewise-linear motion between waypoints (both the platform and each person move
-  linearly within a step), so a fast path cannot tunnel through someone between samples.
-* **min_clearance** — the smallest such distance minus the radius (negative = overlap).
-* **deadlock** — the path is *stalled*: over some window of ``deadlock_time`` seconds it gets
-  less than ``deadlock_progress`` metres closer to the goal, while not yet within
-  ``goal_radius`` of it, **and** a free path exists for that episode (``free_path``: the
-  human's recorded path, or one of the robot's mode means, is collision-free). A stop of GSC
-  therefore counts as a deadlock exactly when a collision-free alternative was available.
+* **min_person_distance** — the smallest centre-to-centre distance between the path and any
+  person (inf if no-one). Exact for the piecewise-linear motion between waypoints (both the
+  platform and each person move linearly within a step), so a fast path cannot tunnel through
+  someone between samples. A collision at *any* radius ``r`` is ``min_person_distance < r``:
+  the records carry it, so the collision-radius sweep is recomputed from records alone.
+* **collision** — ``min_person_distance < person_radius``, or closer than
+  ``platform_radius + r_n`` to a static obstacle ``n`` of radius ``r_n``.
+* **excess_collision** — a collision on an episode where the human's own recorded path does
+  *not* collide (same window, same crowd). Against a replayed crowd that does not react, the
+  recorded pedestrians themselves come within ``person_radius`` of someone (mostly the people
+  they walk with); those contacts are not the arbiter's doing, and the recorded path has zero
+  excess collisions by construction.
+* **freeze** — the platform *freezes*: over some window of ``freeze_time`` seconds it moves
+  less than ``freeze_speed · freeze_time`` metres *along its own path*, while (i) the human's
+  recorded path over the same window moved at least that much (the operator wanted to move),
+  (ii) the destination had not been reached by the window's start, and (iii) a free path
+  exists for the episode (``free_path``: the human's recorded path, or one of the robot's mode
+  means, is collision-free). Passing or overshooting a point is motion, never a freeze. A GSC
+  stop therefore counts as a freeze exactly when the operator wanted to move and could have.
+* **failure** — ``excess_collision or freeze``: the C column of Table I, with collisions the
+  arbiter caused.
 * **mean_dist_human** — Table I's μ: mean over the ``T`` waypoints of the distance between the
   shared path and the human's (recorded) path at the same time.
-* **time_to_goal** — first time the path is within ``goal_radius`` of the goal (linear
-  interpolation between waypoints), NaN if never; ``reached_goal`` its indicator.
+* **progress** — metres gained towards the destination over the episode
+  (``|p_0 - g| - |p_T - g|``); **time_to_destination** — first time within ``goal_radius`` of it
+  (linear interpolation between waypoints), NaN if never; ``reached_destination``.
 * **path_length_ratio** — length of the shared path over the length of the human's path.
 * **coef_ratio** — Table I's μ(Z_{i≠j}/Z_{i=j}) for general mode sets, see
   :func:`coefficient_ratio`.
-* **ambiguous** — either side has more than one *non-negligible* mode: weight at least
-  ``ambiguity_weight`` and, among those, two mode means at least ``ambiguity_separation`` metres
-  apart at some waypoint (near-duplicate modes are not two intentions), see
-  :func:`intention_ambiguity`.
+* **modes_human / modes_robot** — distinct non-negligible intentions: modes with weight at least
+  ``ambiguity_weight`` whose means are at least ``ambiguity_separation`` metres apart at some
+  waypoint (:func:`intention_ambiguity`); **both_multimodal** — both sides have more than one:
+  the paper's case.
 
 Aggregates: rates with Wilson score intervals (:func:`wilson_interval`), means with normal
-intervals ``mean ± z s / sqrt(n)`` (:func:`mean_interval`).
+intervals ``mean ± z s / sqrt(n)`` (:func:`mean_interval`); paired comparisons between arbiters
+in :mod:`gsc_torch.evaluation.stats`.
 """
 
 from __future__ import annotations
@@ -49,7 +62,8 @@ __all__ = [
     "PathMetrics",
     "path_metrics",
     "clearance",
-    "stalled",
+    "min_person_distance",
+    "frozen",
     "time_to_goal",
     "path_length",
     "coefficient_ratio",
@@ -63,15 +77,17 @@ CoefficientRule = Literal["paper", "normalized", "agreement"]
 
 @dataclass
 class MetricConfig:
-    """Thresholds of the episode metrics (SI units).
+    """Thresholds of the episode metrics and of the statistics (SI units).
 
     Args:
         person_radius: collision distance between the platform's centre and a person's (m).
+        collision_radii: the collision-radius sweep of the summary (m); recomputed from the
+            records' ``min_person_distance``.
         platform_radius: the platform's radius, added to each static obstacle's radius (m).
-        deadlock_time: a stall must last this long to count (s).
-        deadlock_progress: less progress towards the goal than this over ``deadlock_time`` is a
-            stall (m).
-        goal_radius: the goal is reached within this distance (m).
+        freeze_time: a freeze must last this long (s).
+        freeze_speed: moving slower than this along the path over ``freeze_time`` is a freeze
+            (m/s).
+        goal_radius: the destination is reached within this distance (m).
         ambiguity_weight: a mode with at least this weight is non-negligible.
         ambiguity_separation: two non-negligible modes are distinct intentions when their means
             are at least this far apart at some waypoint (m).
@@ -79,26 +95,40 @@ class MetricConfig:
             (``Z_ij^-1 w_i w_j``, default), ``"normalized"`` (the exact δ-product constants) or
             ``"agreement"`` (``Z_ij^-1`` alone, the symbol of Table I's column).
         confidence: level of every confidence interval.
+        bootstrap_samples: replicates of the pedestrian-clustered bootstrap.
+        bootstrap_seed: seed of the bootstrap replicates.
     """
 
     person_radius: float = 0.35
+    collision_radii: Sequence[float] = (0.2, 0.25, 0.3, 0.35, 0.4, 0.5)
     platform_radius: float = 0.3
-    deadlock_time: float = 2.0
-    deadlock_progress: float = 0.2
+    freeze_time: float = 2.0
+    freeze_speed: float = 0.1
     goal_radius: float = 0.5
     ambiguity_weight: float = 0.05
     ambiguity_separation: float = 0.5
     ratio_coefficient: CoefficientRule = "paper"
     confidence: float = 0.95
+    bootstrap_samples: int = 2000
+    bootstrap_seed: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("person_radius", "platform_radius", "deadlock_time", "goal_radius", "ambiguity_separation"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"metrics.{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("person_radius", "platform_radius", "goal_radius", "ambiguity_separation", "freeze_speed"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and v >= 0 and math.isfinite(v)):
+                raise ValueError(f"metrics.{name} must be a finite number >= 0, got {v!r}")
+        if not (isinstance(self.freeze_time, (int, float)) and self.freeze_time > 0 and math.isfinite(self.freeze_time)):
+            raise ValueError(f"metrics.freeze_time must be a finite number > 0, got {self.freeze_time!r}")
+        radii = list(self.collision_radii)
+        if not radii or any(not (isinstance(r, (int, float)) and r > 0 and math.isfinite(r)) for r in radii):
+            raise ValueError(f"metrics.collision_radii must be a non-empty list of finite numbers > 0, got {radii}")
+        self.collision_radii = tuple(float(r) for r in radii)
         if not 0.0 <= self.ambiguity_weight <= 1.0:
             raise ValueError(f"metrics.ambiguity_weight must lie in [0, 1], got {self.ambiguity_weight}")
         if not 0.0 < self.confidence < 1.0:
             raise ValueError(f"metrics.confidence must lie in (0, 1), got {self.confidence}")
+        if not (isinstance(self.bootstrap_samples, int) and self.bootstrap_samples >= 1):
+            raise ValueError(f"metrics.bootstrap_samples must be an int >= 1, got {self.bootstrap_samples!r}")
         if self.ratio_coefficient not in ("paper", "normalized", "agreement"):
             raise ValueError(
                 f"metrics.ratio_coefficient must be 'paper', 'normalized' or 'agreement', got {self.ratio_coefficient!r}"
@@ -121,6 +151,50 @@ def _segment_min_dist(a: torch.Tensor, b: torch.Tensor, c: torch.Tensor, d: torc
     return (r0 + tau.unsqueeze(-1) * v).norm(dim=-1)
 
 
+def min_person_distance(path: torch.Tensor, people: torch.Tensor | None) -> torch.Tensor:
+    """``(B)`` smallest centre distance between the path and any person (inf if no-one).
+
+    Args:
+        path: ``(B x (T+1) x 2)``.
+        people: ``(B x (T+1) x M x 2)``, NaN = not present; a step is checked as a moving segment
+            where the person is present at both ends, as a point where only at one.
+    """
+    B = path.shape[0]
+    inf = torch.full((B,), float("inf"), dtype=path.dtype, device=path.device)
+    if people is None or people.shape[-2] == 0:
+        return inf
+    p = path.unsqueeze(-2)  # B T+1 1 2
+    ok = torch.isfinite(people).all(-1)  # B T+1 M
+    pt = (p - people).norm(dim=-1)
+    pt = torch.where(ok, pt, torch.full_like(pt, float("inf")))
+    d = pt.amin((-1, -2))
+    if path.shape[1] > 1:
+        seg = _segment_min_dist(p[:, :-1], p[:, 1:], people[:, :-1], people[:, 1:])
+        both = ok[:, :-1] & ok[:, 1:]
+        seg = torch.where(both, seg, torch.full_like(seg, float("inf")))
+        d = torch.minimum(d, seg.amin((-1, -2)))
+    return d
+
+
+def obstacle_clearance(
+    path: torch.Tensor, obstacles: torch.Tensor | None, obstacle_radii: torch.Tensor | None, *, platform_radius: float
+) -> torch.Tensor:
+    """``(B)`` smallest distance to a static obstacle minus its radius and the platform's (inf if none)."""
+    B = path.shape[0]
+    inf = torch.full((B,), float("inf"), dtype=path.dtype, device=path.device)
+    if obstacles is None or obstacles.shape[-2] == 0:
+        return inf
+    if obstacle_radii is None:
+        obstacle_radii = torch.zeros(obstacles.shape[:-1], dtype=path.dtype, device=path.device)
+    o = obstacles.unsqueeze(1)  # B 1 N 2
+    a, b = path[:, :-1].unsqueeze(-2), path[:, 1:].unsqueeze(-2)
+    seg = _segment_min_dist(a, b, o, o) if path.shape[1] > 1 else (path.unsqueeze(-2) - o).norm(dim=-1)
+    seg = seg - obstacle_radii.unsqueeze(1) - platform_radius
+    ok = torch.isfinite(obstacles).all(-1).unsqueeze(1).expand_as(seg)
+    seg = torch.where(ok, seg, torch.full_like(seg, float("inf")))
+    return seg.amin((-1, -2))
+
+
 def clearance(
     path: torch.Tensor,
     people: torch.Tensor | None,
@@ -132,51 +206,44 @@ def clearance(
 ) -> torch.Tensor:
     """Smallest distance of the path to anyone minus the collision radius, ``(B)`` (inf if no-one).
 
-    Args:
-        path: ``(B x (T+1) x 2)``.
-        people: ``(B x (T+1) x M x 2)``, NaN = not present; a step is checked as a moving segment
-            where the person is present at both ends, as a point where only at one.
-        obstacles: ``(B x N x 2)`` static obstacle centres, NaN = padding.
-        obstacle_radii: ``(B x N)``.
+    ``min(min_person_distance - person_radius, obstacle_clearance)``; negative = a collision.
     """
-    B = path.shape[0]
-    inf = torch.full((B,), float("inf"), dtype=path.dtype, device=path.device)
-    best = inf
-    if people is not None and people.shape[-2] > 0:
-        p = path.unsqueeze(-2)  # B T+1 1 2
-        ok = torch.isfinite(people).all(-1)  # B T+1 M
-        pt = (p - people).norm(dim=-1)
-        pt = torch.where(ok, pt, torch.full_like(pt, float("inf")))
-        seg = _segment_min_dist(p[:, :-1], p[:, 1:], people[:, :-1], people[:, 1:])
-        both = ok[:, :-1] & ok[:, 1:]
-        seg = torch.where(both, seg, torch.full_like(seg, float("inf")))
-        d = torch.minimum(pt.amin((-1, -2)), seg.amin((-1, -2)) if seg.numel() else inf)
-        best = torch.minimum(best, d - person_radius)
-    if obstacles is not None and obstacles.shape[-2] > 0:
-        if obstacle_radii is None:
-            obstacle_radii = torch.zeros(obstacles.shape[:-1], dtype=path.dtype, device=path.device)
-        o = obstacles.unsqueeze(1)  # B 1 N 2
-        a, b = path[:, :-1].unsqueeze(-2), path[:, 1:].unsqueeze(-2)
-        seg = _segment_min_dist(a, b, o, o) if path.shape[1] > 1 else (path.unsqueeze(-2) - o).norm(dim=-1)
-        seg = seg - obstacle_radii.unsqueeze(1) - platform_radius
-        ok = torch.isfinite(obstacles).all(-1).unsqueeze(1).expand_as(seg)
-        seg = torch.where(ok, seg, torch.full_like(seg, float("inf")))
-        best = torch.minimum(best, seg.amin((-1, -2)))
-    return best
+    d = min_person_distance(path, people) - person_radius
+    return torch.minimum(d, obstacle_clearance(path, obstacles, obstacle_radii, platform_radius=platform_radius))
 
 
-def stalled(path: torch.Tensor, goal: torch.Tensor, dt: float, *, deadlock_time: float, deadlock_progress: float, goal_radius: float) -> torch.Tensor:
-    """``(B)`` bool: some window of ``deadlock_time`` gains less than ``deadlock_progress`` on the goal.
+def frozen(
+    path: torch.Tensor,
+    reference: torch.Tensor,
+    destination: torch.Tensor,
+    dt: float,
+    *,
+    freeze_time: float,
+    freeze_speed: float,
+    goal_radius: float,
+) -> torch.Tensor:
+    """``(B)`` bool: some ``freeze_time`` window where the path moves less than ``freeze_speed`` (m/s).
 
-    Only windows that start outside ``goal_radius`` count. With fewer than ``deadlock_time``
-    seconds of path, the whole path is the window.
+    Only windows in which the ``reference`` (the human's recorded path) moved at least as far as
+    the threshold, and that start before the path first came within ``goal_radius`` of
+    ``destination``, count. Motion is arc length along the path, so passing or overshooting is
+    never a freeze. With fewer than ``freeze_time`` seconds of path the whole path is the window.
     """
-    r = (path - goal.unsqueeze(1)).norm(dim=-1)  # B T+1
-    w = min(max(1, int(round(deadlock_time / dt))), path.shape[1] - 1)
-    if w < 1:
-        return torch.zeros(path.shape[0], dtype=torch.bool, device=path.device)
-    gain = r[:, :-w] - r[:, w:]
-    return ((gain < deadlock_progress) & (r[:, :-w] > goal_radius)).any(-1)
+    B, n = path.shape[0], path.shape[1] - 1
+    if n < 1:
+        return torch.zeros(B, dtype=torch.bool, device=path.device)
+    w = min(max(1, int(round(freeze_time / dt))), n)
+    limit = freeze_speed * w * dt
+
+    def moved(p: torch.Tensor) -> torch.Tensor:  # B x (n - w + 1) arc length over each window
+        cum = torch.cat([p.new_zeros(B, 1), (p[:, 1:] - p[:, :-1]).norm(dim=-1).cumsum(-1)], -1)
+        return cum[:, w:] - cum[:, :-w]
+
+    r = (path - destination.unsqueeze(1)).norm(dim=-1)  # B T+1
+    before = torch.cummax((r <= goal_radius).to(torch.int8), dim=1).values == 0  # not reached by step k
+    slow = moved(path) < limit
+    wanted = moved(reference) >= limit
+    return (slow & wanted & before[:, : n - w + 1]).any(-1)
 
 
 def time_to_goal(path: torch.Tensor, goal: torch.Tensor, dt: float, goal_radius: float) -> torch.Tensor:
@@ -204,16 +271,19 @@ def path_length(path: torch.Tensor) -> torch.Tensor:
 # ---------------------------------------------------------------------------------------- metrics
 @dataclass
 class PathMetrics:
-    """Per-episode metrics of one batch of paths (each field ``(B)``)."""
+    """Per-episode metrics of one batch of paths (each field ``(B)``; see the module docstring)."""
 
     collision: torch.Tensor
-    min_clearance: torch.Tensor
-    stalled: torch.Tensor
-    deadlock: torch.Tensor
+    excess_collision: torch.Tensor
+    min_person_distance: torch.Tensor
+    min_obstacle_clearance: torch.Tensor
+    freeze: torch.Tensor
+    failure: torch.Tensor
     mean_dist_human: torch.Tensor
     final_dist_human: torch.Tensor
-    time_to_goal: torch.Tensor
-    reached_goal: torch.Tensor
+    progress: torch.Tensor
+    time_to_destination: torch.Tensor
+    reached_destination: torch.Tensor
     path_length: torch.Tensor
     path_length_ratio: torch.Tensor
 
@@ -225,40 +295,48 @@ def path_metrics(
     path: torch.Tensor,
     *,
     reference: torch.Tensor,
-    goal: torch.Tensor,
+    destination: torch.Tensor,
     dt: float,
     people: torch.Tensor | None,
     obstacles: torch.Tensor | None,
     obstacle_radii: torch.Tensor | None,
     free_path: torch.Tensor,
+    human_collision: torch.Tensor,
     config: MetricConfig,
 ) -> PathMetrics:
     """All per-episode path metrics (module docstring).
 
     Args:
         path, reference: ``(B x (T+1) x 2)`` the shared path and the human's path, same times.
-        goal: ``(B x 2)``.
-        free_path: ``(B)`` bool, a collision-free path exists (for the deadlock rule).
+        destination: ``(B x 2)`` where the operator is going (metrics only, never a belief).
+        free_path: ``(B)`` bool, a collision-free path exists (for the freeze rule).
+        human_collision: ``(B)`` bool, the human's recorded path collides (for excess collisions).
     """
     c = config
-    clear = clearance(
-        path, people, obstacles, obstacle_radii, person_radius=c.person_radius, platform_radius=c.platform_radius
-    )
-    st = stalled(path, goal, dt, deadlock_time=c.deadlock_time, deadlock_progress=c.deadlock_progress, goal_radius=c.goal_radius)
+    dist = min_person_distance(path, people)
+    obst = obstacle_clearance(path, obstacles, obstacle_radii, platform_radius=c.platform_radius)
+    collision = (dist < c.person_radius) | (obst < 0)
+    excess = collision & ~human_collision
+    fr = frozen(path, reference, destination, dt, freeze_time=c.freeze_time, freeze_speed=c.freeze_speed, goal_radius=c.goal_radius)
+    fr = fr & free_path
     gap = (path[:, 1:] - reference[:, 1:]).norm(dim=-1)
-    ttg = time_to_goal(path, goal, dt, c.goal_radius)
+    ttg = time_to_goal(path, destination, dt, c.goal_radius)
+    to_goal = (path - destination.unsqueeze(1)).norm(dim=-1)
     length = path_length(path)
     ref_len = path_length(reference)
     ratio = torch.where(ref_len > 1e-6, length / ref_len.clamp_min(1e-6), torch.full_like(length, float("nan")))
     return PathMetrics(
-        collision=clear < 0,
-        min_clearance=clear,
-        stalled=st,
-        deadlock=st & free_path,
+        collision=collision,
+        excess_collision=excess,
+        min_person_distance=dist,
+        min_obstacle_clearance=obst,
+        freeze=fr,
+        failure=excess | fr,
         mean_dist_human=gap.mean(-1),
         final_dist_human=gap[:, -1],
-        time_to_goal=ttg,
-        reached_goal=torch.isfinite(ttg),
+        progress=to_goal[:, 0] - to_goal[:, -1],
+        time_to_destination=ttg,
+        reached_destination=torch.isfinite(ttg),
         path_length=length,
         path_length_ratio=ratio,
     )

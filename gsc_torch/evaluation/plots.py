@@ -4,8 +4,13 @@
   (line opacity = weight), GSC's kept joint modes, every arbiter's shared path, the human's
   path, start and goal. The examples are re-built from their episode ids (preferring ambiguous
   episodes where the baseline failed and GSC did not), so plots work on a resumed run too.
-* ``metrics_<scenario>.png`` — collision, deadlock and failure rates (95% Wilson intervals) and
-  μ distance to the human (95% intervals) per arbiter, ambiguous vs unambiguous episodes.
+* ``metrics_<scenario>.png`` — failure, excess collision and freeze rates (pedestrian-clustered
+  bootstrap intervals) and μ distance to the human per arbiter, pooled over the scenario's scenes.
+* ``sweep_radius_<scenario>.png`` — ``C_CSC − C_GSC`` (collisions, raw and excess) against the
+  collision radius, recomputed from the records.
+* ``sweep_agreement.png`` / ``sweep_goal_noise.png`` — ``C_CSC − C_GSC`` against GSC's agreement
+  level (one GSC arbiter per level) and against the robot's goal noise (one scenario per level),
+  where a run has several of them (``configs/sweep.yaml``).
 """
 
 from __future__ import annotations
@@ -21,12 +26,13 @@ import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 
 from .. import GSCArbiter, unflatten_trajectory  # noqa: E402
-from .summary import GroupStats  # noqa: E402
+from .metrics import MetricConfig  # noqa: E402
+from .summary import paired_rows  # noqa: E402
 
 if TYPE_CHECKING:
     from .runner import Evaluation
 
-__all__ = ["draw_all", "plot_scene", "plot_metrics", "pick_examples"]
+__all__ = ["draw_all", "plot_scene", "plot_metrics", "plot_radius_sweep", "plot_parameter_sweep", "pick_examples"]
 
 _COLOURS = ["tab:green", "tab:blue", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan"]
 
@@ -39,14 +45,14 @@ def pick_examples(records: Sequence[dict[str, Any]], scenario: str, gsc: str | N
             by_ep.setdefault(r["episode"], {})[r["arbiter"]] = r
 
     def fail(r: dict | None) -> bool:
-        return bool(r and (r["collision"] or r["deadlock"]))
+        return bool(r and r["failure"])
 
     def rank(item: tuple[str, dict]) -> tuple:
         _, arbs = item
         any_r = next(iter(arbs.values()))
         return (
             not (fail(arbs.get(baseline)) and not fail(arbs.get(gsc))),
-            not any_r["ambiguous"],
+            not any_r.get("both_multimodal"),
             not fail(arbs.get(baseline)),
         )
 
@@ -97,9 +103,9 @@ def plot_scene(batch: Any, rollouts: dict[str, Any], title: str, path: Path, gsc
         ax.plot(p[:, 0], p[:, 1], "-o", ms=2.5, color=_COLOURS[i % len(_COLOURS)], lw=2.2, zorder=5,
                 label=f"{name}" + (" (stop)" if stop else ""))
     ax.plot(*start, "ks", ms=7, zorder=6, label="start")
-    ax.plot(*goal, "k*", ms=11, zorder=6, label="goal")
+    ax.plot(*goal, "k*", ms=11, zorder=6, label="destination")
     # frame the episode: its paths and modes, plus a margin (the rest of the crowd is clipped)
-    pts = [batch.reference[0], batch.start[0][None], batch.goal[0][None]] + [ro.path[0] for ro in rollouts.values()]
+    pts = [batch.reference[0], batch.start[0][None]] + [ro.path[0] for ro in rollouts.values()]
     pts += [unflatten_trajectory(m.loc[0])[torch.isfinite(m.logits[0])].reshape(-1, 2) for m in (batch.human, batch.robot)]
     allp = torch.cat([p.reshape(-1, 2) for p in pts])
     allp = allp[torch.isfinite(allp).all(-1)]
@@ -118,61 +124,129 @@ def plot_scene(batch: Any, rollouts: dict[str, Any], title: str, path: Path, gsc
     plt.close(fig)
 
 
-def plot_metrics(stats: Sequence[GroupStats], scenario: str, path: Path) -> bool:
-    """Bar charts of the scenario's overall (scene ``all`` if several) metrics per arbiter."""
-    rows = [g for g in stats if g.scenario == scenario]
-    scenes = {g.scene for g in rows}
-    scene = "all" if "all" in scenes else next(iter(scenes), None)
-    rows = [g for g in rows if g.scene == scene and g.ambiguity != "all"]
+def plot_metrics(tables: dict[str, Any], scenario: str, path: Path) -> bool:
+    """Bar charts of the scenario's pooled metrics per arbiter (``tables["arbiters"]``)."""
+    rows = [r for r in tables.get("arbiters", []) if r["scenario"] == scenario]
     if not rows:
         return False
-    arbs = list(dict.fromkeys(g.arbiter for g in rows))
-    ambs = [a for a in ("ambiguous", "unambiguous") if any(g.ambiguity == a for g in rows)]
-    by = {(g.arbiter, g.ambiguity): g for g in rows}
-    panels = [("collision", "collision rate"), ("deadlock", "deadlock rate"), ("failure", "collision or deadlock"), ("mean_dist", "μ distance to human (m)")]
+    panels = [("failure", "failure (excess collision or freeze)"), ("excess_collision", "excess collision"),
+              ("freeze", "freeze"), ("mean_dist_human", "μ distance to human (m)")]
     fig, axes = plt.subplots(1, 4, figsize=(15, 3.8))
-    width = 0.8 / max(len(ambs), 1)
+    names = [r["arbiter"] for r in rows]
     for ax, (field, label) in zip(axes, panels):
-        for j, amb in enumerate(ambs):
-            xs, ys, lo, hi = [], [], [], []
-            for i, a in enumerate(arbs):
-                g = by.get((a, amb))
-                if g is None or g.n == 0:
-                    continue
-                if field == "mean_dist":
-                    m, h = g.mean_dist
-                    if not math.isfinite(m):
-                        continue
-                    h = h if math.isfinite(h) else 0.0
-                    y, l, u = m, h, h
-                else:
-                    k, cl, ch = getattr(g, field)
-                    y = k / g.n
-                    l, u = y - cl, ch - y
-                xs.append(i + (j - (len(ambs) - 1) / 2) * width)
-                ys.append(y)
-                lo.append(max(l, 0.0))
-                hi.append(max(u, 0.0))
-            ax.bar(xs, ys, width=width, yerr=[lo, hi], capsize=2, label=amb, alpha=0.85)
-        ax.set_xticks(range(len(arbs)))
-        ax.set_xticklabels(arbs, rotation=35, ha="right", fontsize=7)
+        ys, lo, hi = [], [], []
+        for r in rows:
+            v = r[field]
+            if isinstance(v, (tuple, list)):
+                m, a, b = v
+                ys.append(m if math.isfinite(m) else 0.0)
+                lo.append(max(m - a, 0.0) if math.isfinite(a) else 0.0)
+                hi.append(max(b - m, 0.0) if math.isfinite(b) else 0.0)
+            else:
+                ys.append(v if math.isfinite(v) else 0.0)
+                lo.append(0.0)
+                hi.append(0.0)
+        ax.bar(range(len(rows)), ys, yerr=[lo, hi], capsize=2, alpha=0.85,
+               color=[_COLOURS[i % len(_COLOURS)] for i in range(len(rows))])
+        ax.set_xticks(range(len(rows)))
+        ax.set_xticklabels(names, rotation=35, ha="right", fontsize=7)
         ax.set_title(label, fontsize=9)
         ax.grid(axis="y", alpha=0.3)
-    axes[0].legend(fontsize=7)
-    fig.suptitle(f"{scenario} ({scene})", fontsize=10)
+    fig.suptitle(f"{scenario} ({rows[0]['scene']}, 95% pedestrian-clustered intervals)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return True
 
 
-def draw_all(ev: "Evaluation", records: Sequence[dict[str, Any]], stats: Sequence[GroupStats], out: Path) -> list[str]:
+def _errbar(ax: Any, xs: Sequence[float], ds: Sequence[dict], label: str, colour: str) -> None:
+    y = [100 * d["diff"] for d in ds]
+    lo = [100 * (d["diff"] - d["low"]) for d in ds]
+    hi = [100 * (d["high"] - d["diff"]) for d in ds]
+    ax.errorbar(xs, y, yerr=[lo, hi], fmt="-o", capsize=3, color=colour, label=label, ms=4)
+
+
+def plot_radius_sweep(tables: dict[str, Any], scenario: str, path: Path) -> bool:
+    """``C_CSC − C_GSC`` (percentage points) against the collision radius."""
+    rows = [r for r in tables.get("radius_sweep", []) if r["scenario"] == scenario]
+    if len(rows) < 2:
+        return False
+    fig, ax = plt.subplots(figsize=(6.0, 4.0))
+    xs = [r["radius"] for r in rows]
+    _errbar(ax, xs, [r["collision"] for r in rows], "collisions", "tab:blue")
+    _errbar(ax, xs, [r["excess_collision"] for r in rows], "excess collisions", "tab:orange")
+    ax.axhline(0.0, color="0.3", lw=0.8)
+    ax.set_xlabel("collision radius (m)")
+    ax.set_ylabel("C_CSC − C_GSC (points; > 0: GSC fewer)")
+    ax.set_title(f"{scenario}: collision radius sweep (95% clustered CI)", fontsize=9)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def plot_parameter_sweep(xs: Sequence[float], diffs: Sequence[dict], xlabel: str, title: str, path: Path, log: bool = False) -> None:
+    """``C_CSC − C_GSC`` (failure, percentage points) against one parameter."""
+    fig, ax = plt.subplots(figsize=(6.0, 4.0))
+    order = sorted(range(len(xs)), key=lambda i: xs[i])
+    _errbar(ax, [xs[i] for i in order], [diffs[i] for i in order], "failure", "tab:green")
+    ax.axhline(0.0, color="0.3", lw=0.8)
+    if log:
+        ax.set_xscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("C_CSC − C_GSC (points; > 0: GSC fails less)")
+    ax.set_title(title, fontsize=9)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _sweeps(ev: "Evaluation", records: Sequence[dict[str, Any]], out: Path) -> list[str]:
+    """Agreement-level and goal-noise sweeps, where the run holds several values."""
+    files = []
+    cfg: MetricConfig = ev.metrics
+    csc = ev.baseline
+    if csc is None:
+        return files
+    gscs = {n: float(a.agreement_level) for n, a in ev.arbiters.items() if isinstance(a, GSCArbiter) and float(a.agreement_level) > 0}
+    first_scen = ev.scenarios[0].name
+    if len(set(gscs.values())) >= 2:
+        recs = [r for r in records if r["scenario"] == first_scen]
+        xs, ds = [], []
+        for n, level in gscs.items():
+            rows = [r for r in paired_rows(recs, gsc=n, csc=csc, config=cfg) if r["subset"] == "all"]
+            if rows:
+                xs.append(level)
+                ds.append(rows[-1]["failure"])
+        if len(xs) >= 2:
+            plot_parameter_sweep(xs, ds, "GSC agreement level", f"{first_scen}: agreement level sweep", out / "sweep_agreement.png", log=True)
+            files.append("sweep_agreement.png")
+    noisy = [(s.name, float(s.goal_noise)) for s in ev.scenarios if getattr(s, "robot_goal", None) == "destination_known"]
+    if ev.gsc and len({v for _, v in noisy}) >= 2:
+        xs, ds = [], []
+        for name, level in noisy:
+            rows = [r for r in paired_rows([r for r in records if r["scenario"] == name], gsc=ev.gsc, csc=csc, config=cfg) if r["subset"] == "all"]
+            if rows:
+                xs.append(level)
+                ds.append(rows[-1]["failure"])
+        if len(xs) >= 2:
+            plot_parameter_sweep(xs, ds, "error of the known destination (m, per axis)", "goal noise sweep", out / "sweep_goal_noise.png")
+            files.append("sweep_goal_noise.png")
+    return files
+
+
+def draw_all(ev: "Evaluation", records: Sequence[dict[str, Any]], tables: dict[str, Any], out: Path) -> list[str]:
     """Every plot of a run into ``out``; returns the file names."""
     out.mkdir(parents=True, exist_ok=True)
     files = []
     for scenario in ev.scenarios:
-        if plot_metrics(stats, scenario.name, out / f"metrics_{scenario.name}.png"):
+        if plot_metrics(tables, scenario.name, out / f"metrics_{scenario.name}.png"):
             files.append(f"metrics_{scenario.name}.png")
+        if plot_radius_sweep(tables, scenario.name, out / f"sweep_radius_{scenario.name}.png"):
+            files.append(f"sweep_radius_{scenario.name}.png")
         keys = pick_examples(records, scenario.name, ev.gsc, ev.baseline, ev.plot_examples)
         ev.setup()
         specs = {s.key: s for s in ev._episodes[scenario.name]}
@@ -181,11 +255,12 @@ def draw_all(ev: "Evaluation", records: Sequence[dict[str, Any]], stats: Sequenc
             rollouts = {name: scenario.rollout(batch, arb) for name, arb in ev.arbiters.items()}
             recs = {r["arbiter"]: r for r in records if r["episode"] == key}
             status = [
-                f"{n}: {'collision' if r['collision'] else ('deadlock' if r['deadlock'] else 'ok')}"
+                f"{n}: {'excess collision' if r['excess_collision'] else ('collision' if r['collision'] else ('freeze' if r['freeze'] else 'ok'))}"
                 for n, r in recs.items() if n in ev.arbiters
             ]
             title = "\n".join([key] + [", ".join(status[j : j + 3]) for j in range(0, len(status), 3)])
             name = f"scene_{scenario.name}_{i}.png"
             plot_scene(batch, rollouts, title, out / name, gsc_name=ev.gsc if isinstance(ev.arbiters.get(ev.gsc or ""), GSCArbiter) else None)
             files.append(name)
+    files += _sweeps(ev, records, out)
     return files

@@ -35,11 +35,13 @@ from .metrics import (
     clearance,
     coefficient_ratio,
     intention_ambiguity,
+    min_person_distance,
+    obstacle_clearance,
     path_metrics,
 )
 from .records import RecordStore, atomic_write_text, jsonable
 from .scenarios import EpisodeBatch, EpisodeSpec, Rollout, RunContext, Scenario
-from .summary import aggregate, markdown_summary, table_one
+from .summary import headline_table, markdown_summary, summary_json
 
 __all__ = ["Evaluation", "HUMAN_REFERENCE"]
 
@@ -148,22 +150,22 @@ class Evaluation:
 
             mp.start_processes(_spawned, args=(self, self.num_processes), nprocs=self.num_processes, start_method="spawn")
         path, records = store.merge()
-        stats = aggregate(records, baseline=self.baseline, z=self.metrics.z)
+        tables = summary_json(records, gsc=self.gsc, csc=self.baseline, config=self.metrics)
         wall = time.perf_counter() - t_start
         notes = self._notes(records, wall, resumed)
-        md = markdown_summary(stats, gsc=self.gsc, csc=self.baseline, title=f"Evaluation summary ({run_dir.name})", notes=notes)
+        md = markdown_summary(tables, gsc=self.gsc, csc=self.baseline, title=f"Evaluation summary ({run_dir.name})", notes=notes)
         atomic_write_text(run_dir / "summary.md", md)
         atomic_write_text(
             run_dir / "summary.json",
-            json.dumps(jsonable({"groups": [g.as_dict() for g in stats], "wall_seconds": wall, "episodes_file": path.name}), indent=1),
+            json.dumps(jsonable({**tables, "wall_seconds": wall, "episodes_file": path.name, "notes": notes}), indent=1),
         )
         plots: list[str] = []
         if self.plots:
             from .plots import draw_all
 
-            plots = draw_all(self, records, stats, run_dir / "plots")
-        return {"summary": md, "stats": stats, "records": records, "plots": plots, "wall_seconds": wall,
-                "table_one": table_one(stats, gsc=self.gsc, csc=self.baseline) if self.gsc and self.baseline else ""}
+            plots = draw_all(self, records, tables, run_dir / "plots")
+        headline = headline_table(tables["headline"], gsc=self.gsc, csc=self.baseline) if tables.get("headline") else ""
+        return {"summary": md, "tables": tables, "records": records, "plots": plots, "wall_seconds": wall, "headline": headline}
 
     def fingerprint(self) -> str:
         """Fingerprint of what determines the records (not progress, processes, plots, threads)."""
@@ -198,35 +200,44 @@ class Evaluation:
             out += [(s, i, eps[i * C : (i + 1) * C]) for i in range(math.ceil(len(eps) / C))]
         return out
 
-    def intent_fields(self, batch: EpisodeBatch) -> dict[str, torch.Tensor]:
-        """Arbiter-independent fields: ambiguity, coefficient ratio, agreement, free path."""
+    def intent_fields(self, batch: EpisodeBatch, reference: Rollout) -> dict[str, torch.Tensor]:
+        """Arbiter-independent fields: intentions, coefficient ratio, agreement, the human's
+        own collisions (for excess collisions) and whether a free path exists."""
         c = self.metrics
         nh = intention_ambiguity(batch.human, weight=c.ambiguity_weight, separation=c.ambiguity_separation)
         nr = intention_ambiguity(batch.robot, weight=c.ambiguity_weight, separation=c.ambiguity_separation)
+        ref_people = reference.people if reference.people is not None else batch.people
+        human_dist = min_person_distance(reference.path, ref_people)
+        human_obst = obstacle_clearance(reference.path, batch.obstacles, batch.obstacle_radii, platform_radius=c.platform_radius)
+        human_collision = (human_dist < c.person_radius) | (human_obst < 0)
+        free = ~human_collision
         kw = dict(person_radius=c.person_radius, platform_radius=c.platform_radius)
-        free = clearance(batch.reference, batch.people, batch.obstacles, batch.obstacle_radii, **kw) >= 0
         T = batch.horizon
         robot_paths = unflatten_trajectory(batch.robot.loc)  # B K T 2
-        for j in range(robot_paths.shape[1]):
-            active = torch.isfinite(batch.robot.logits[:, j])
-            if robot_paths.shape[2] != T:
-                break
-            p = torch.cat([batch.start[:, None], robot_paths[:, j]], 1)
+        if robot_paths.shape[2] == T:
             people = batch.people[:, : T + 1] if batch.people is not None else None
-            free |= active & (clearance(p, people, batch.obstacles, batch.obstacle_radii, **kw) >= 0)
+            for j in range(robot_paths.shape[1]):
+                active = torch.isfinite(batch.robot.logits[:, j])
+                p = torch.cat([batch.start[:, None], robot_paths[:, j]], 1)
+                free |= active & (clearance(p, people, batch.obstacles, batch.obstacle_radii, **kw) >= 0)
         return {
             "ambiguous": (nh > 1) | (nr > 1),
+            "both_multimodal": (nh > 1) & (nr > 1),
             "modes_human": nh,
             "modes_robot": nr,
             "coef_ratio": coefficient_ratio(batch.human, batch.robot, c.ratio_coefficient),
             "agreement": best_agreement(batch.human, batch.robot),
             "free_path": free,
+            "human_collision": human_collision,
+            "human_min_person_distance": human_dist,
         }
 
-    def score(self, batch: EpisodeBatch, rollout: Rollout, free_path: torch.Tensor) -> dict[str, list]:
+    def score(self, batch: EpisodeBatch, rollout: Rollout, free_path: torch.Tensor, human_collision: torch.Tensor) -> dict[str, list]:
         m = path_metrics(
-            rollout.path, reference=batch.reference, goal=batch.goal, dt=batch.dt, people=batch.people,
-            obstacles=batch.obstacles, obstacle_radii=batch.obstacle_radii, free_path=free_path, config=self.metrics,
+            rollout.path, reference=batch.reference, destination=batch.goal, dt=batch.dt,
+            people=rollout.people if rollout.people is not None else batch.people,
+            obstacles=batch.obstacles, obstacle_radii=batch.obstacle_radii, free_path=free_path,
+            human_collision=human_collision, config=self.metrics,
         )
         return m.as_lists()
 
@@ -234,11 +245,12 @@ class Evaluation:
         """Build one chunk and score every arbiter on it; returns its records."""
         batch = scenario.build(specs)
         B = len(batch)
-        intent = {k: v.tolist() for k, v in self.intent_fields(batch).items()}
-        free = torch.tensor(intent["free_path"], dtype=torch.bool)
+        ref = scenario.reference_rollout(batch)
+        fields = self.intent_fields(batch, ref)
+        free, human_collision = fields["free_path"], fields["human_collision"]
+        intent = {k: v.tolist() for k, v in fields.items()}
         runs: list[tuple[str, str, Rollout]] = []
         if self.human_reference:
-            ref = Rollout(batch.reference, torch.zeros(B, dtype=torch.bool), float("nan"), 0)
             runs.append((HUMAN_REFERENCE, "recorded", ref))
         for name, arb in self.arbiters.items():
             if name not in self._warm:  # first call in this process: warm-up, not timed
@@ -246,39 +258,55 @@ class Evaluation:
                 self._warm.add(name)
             runs.append((name, type(arb).__name__, scenario.rollout(batch, arb)))
         base = next((ro.path for name, _, ro in runs if name == self.baseline), None)
+        destination = batch.goal.tolist()
         records = []
         for name, cls, ro in runs:
-            m = self.score(batch, ro, free)
+            m = self.score(batch, ro, free, human_collision)
             if base is not None:  # how far from the CSC baseline's path ("GSC recovers CSC")
                 m["mean_dist_baseline"] = (ro.path[:, 1:] - base[:, 1:]).norm(dim=-1).mean(-1).tolist()
             stop = ro.stop.tolist()
             pruned = ro.pruned_mass.tolist() if ro.pruned_mass is not None else [None] * B
             tpp = ro.seconds / (B * max(ro.calls, 1)) if ro.calls else None
+            paths = ro.path.to(torch.float64).mul(1e4).round().div(1e4).tolist()
             for i, sp in enumerate(batch.specs):
                 rec = {"id": f"{sp.key}|{name}", "episode": sp.key, **sp.info, "arbiter": name, "arbiter_class": cls}
                 rec.update({k: v[i] for k, v in intent.items()})
                 rec.update({k: v[i] for k, v in m.items()})
                 rec.update(stop=stop[i], pruned_mass=pruned[i], time_per_problem_s=tpp, calls=ro.calls)
+                rec.update(dt=batch.dt, destination=destination[i], path=paths[i])
                 records.append(rec)
         return records
 
     def _notes(self, records: list[dict], wall: float, resumed: bool) -> list[str]:
-        eps = {r["episode"] for r in records}
-        n_amb = len({r["episode"] for r in records if r["ambiguous"]})
+        eps = {r["episode"]: r for r in records}
+        n_multi = sum(bool(r.get("both_multimodal")) for r in eps.values())
         c = self.metrics
         notes = [
-            f"{len(eps)} episodes ({n_amb} with intention ambiguity), {len(records)} records; wall time {wall:.1f} s"
+            f"{len(eps)} episodes ({n_multi} with both beliefs multimodal), {len(records)} records; wall time {wall:.1f} s"
             + (" (resumed run: the wall time covers this invocation only)" if resumed else ""),
-            f"collision: within {c.person_radius} m of a person or {c.platform_radius} m + radius of an obstacle; "
-            f"deadlock: < {c.deadlock_progress} m progress to the goal in {c.deadlock_time} s while a free path exists; "
-            f"goal radius {c.goal_radius} m",
-            f"ambiguous: > 1 mode with weight >= {c.ambiguity_weight} and means >= {c.ambiguity_separation} m apart, on either side",
-            f"μ(Z≠/Z=): summed '{c.ratio_coefficient}' coefficients of the mode pairs outside the optimal one-to-one "
-            "assignment over those of the assigned pairs (0 when one side has one mode)",
-            f"Δt: GSC's ({self.gsc}) arbitration time per problem minus the baseline's ({self.baseline}), measured in this run",
+            f"collision: centre distance < {c.person_radius} m to a person, or < {c.platform_radius} m + radius to an obstacle; "
+            "excess collision: a collision on an episode where the human's reference path has none",
+            f"freeze: < {c.freeze_speed} m/s along the path over {c.freeze_time} s while the human's path moved that much, "
+            f"the destination (within {c.goal_radius} m) not yet reached, and a collision-free path existed; failure = excess collision or freeze",
+            f"intentions: modes with weight >= {c.ambiguity_weight} whose means are >= {c.ambiguity_separation} m apart; "
+            "both multimodal = both beliefs have more than one (the paper's case)",
+            f"intervals: {int(100 * c.confidence)} % pedestrian-clustered bootstrap ({c.bootstrap_samples} replicates, seed {c.bootstrap_seed}); "
+            "p-values: exact McNemar",
+            f"μ(Z≠/Z=) uses the '{c.ratio_coefficient}' coefficients; Δt: GSC's ({self.gsc}) arbitration time per problem minus the "
+            f"baseline's ({self.baseline}), measured in this run",
         ]
+        for s in self.scenarios:
+            goal = getattr(s, "robot_goal", None)
+            if goal is not None:
+                oracle = getattr(s, "oracle", False)
+                notes.append(
+                    f"scenario `{s.name}`: robot goal `{goal}`" + (f" (goal noise {s.goal_noise} m)" if getattr(s, "goal_noise", 0) else "")
+                    + f", crowd forecast `{s.crowd_forecast}`" + (f", crowd `{s.crowd}`" if hasattr(s, "crowd") else "")
+                    + (" — ORACLE: the robot is told something recorded after t0 (ablation only)" if oracle else
+                       " — no belief sees any position recorded after t0")
+                )
         if self.human_reference:
-            notes.append(f"`{HUMAN_REFERENCE}`: the human's own (recorded) path scored like an arbiter's")
+            notes.append(f"`{HUMAN_REFERENCE}`: the human's own reference path scored like an arbiter's")
         return notes
 
 

@@ -1,14 +1,19 @@
-"""Aggregate per-episode records into Table-I-style Markdown.
+"""Aggregate per-episode records into paired, pedestrian-clustered tables (Markdown and JSON).
 
-Groups are (scenario, scene, ambiguity) x arbiter; a scenario over several scenes also gets an
-``all`` scene. Rates carry Wilson intervals, means normal intervals, at the configured level.
-Two tables:
+Every comparison is *paired* (the arbiters drive the same episodes) and *clustered* (episodes of
+one pedestrian share data): differences carry pedestrian-clustered bootstrap intervals and binary
+outcomes the exact McNemar p-value (:mod:`gsc_torch.evaluation.stats`). Rows are per scene and
+pooled over a scenario's scenes, for all episodes and for the paper's case (both beliefs
+multimodal). Tables:
 
-* **Table I view** — one row per (scenario, scene, ambiguity): the CSC baseline's and GSC's
-  failure rate (collision or deadlock, the paper's C column) and μ distance to the human, how
-  often GSC stops, the mean distance between GSC's and the baseline's paths (near 0 = "GSC
-  recovers CSC"), the coefficient ratio μ(Z≠/Z=) and GSC's overhead Δt per problem;
-* **all arbiters** — one row per arbiter with every metric.
+* **headline** — CSC baseline vs GSC: failure (excess collision or freeze), ``Δ = C_CSC − C_GSC``
+  (positive: GSC fails less) with its interval and p-value, excess collisions, freezes, GSC's
+  stops, μ distance to the human, progress to the destination;
+* **collision radius sweep** — collisions (raw and excess) at each radius of
+  ``metrics.collision_radii``, recomputed from the records' ``min_person_distance``;
+* **all arbiters** — every arbiter against the baseline, pooled.
+
+The numbers are functions of the records alone.
 """
 
 from __future__ import annotations
@@ -16,185 +21,285 @@ from __future__ import annotations
 import math
 import statistics
 from collections import defaultdict
-from dataclasses import dataclass
 from typing import Any, Iterable, Sequence
 
-from .metrics import mean_interval, wilson_interval
+from .metrics import MetricConfig
+from .stats import PairedDifference, cluster_bootstrap, paired_difference
 
-__all__ = ["GroupStats", "aggregate", "markdown_summary", "table_one"]
+__all__ = ["Row", "paired_rows", "radius_sweep", "arbiter_rows", "markdown_summary", "headline_table", "summary_json"]
 
-AMBIGUITY = {True: "ambiguous", False: "unambiguous", None: "all"}
-
-
-@dataclass
-class GroupStats:
-    """Aggregates of one (scenario, scene, ambiguity, arbiter) group."""
-
-    scenario: str
-    scene: str
-    ambiguity: str
-    arbiter: str
-    n: int
-    collision: tuple[int, float, float]  # count, CI low, CI high
-    deadlock: tuple[int, float, float]
-    failure: tuple[int, float, float]
-    stop: int
-    mean_dist: tuple[float, float]  # mean, half width
-    mean_dist_baseline: tuple[float, float]  # distance to the baseline arbiter's path
-    coef_ratio_mean: float
-    coef_ratio_median: float
-    time_per_problem: float  # s
-    overhead: float  # s per problem vs the baseline (NaN for the baseline itself / no timing)
-    reached: int
-    time_to_goal: tuple[float, float]
-    path_length_ratio: tuple[float, float]
-
-    def as_dict(self) -> dict[str, Any]:
-        return dict(self.__dict__)
+Row = dict[str, Any]
 
 
-def _rate(recs: Sequence[dict], key: str, z: float) -> tuple[int, float, float]:
-    k = sum(bool(r[key]) for r in recs)
-    lo, hi = wilson_interval(k, len(recs), z)
-    return (k, lo, hi)
-
-
-def _finite(xs: Iterable[Any]) -> list[float]:
-    return [float(x) for x in xs if x is not None and math.isfinite(float(x))]
-
-
-def aggregate(records: Sequence[dict[str, Any]], *, baseline: str | None, z: float = 1.959963984540054) -> list[GroupStats]:
-    """Group the records (see the module docstring); rows in a stable, readable order."""
-    groups: dict[tuple, list[dict]] = defaultdict(list)
-    scenes: dict[str, set] = defaultdict(set)
+def _by_episode(records: Iterable[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]:
+    out: dict[str, dict[str, dict[str, Any]]] = defaultdict(dict)
     for r in records:
-        scenes[r["scenario"]].add(r["scene"])
-    for r in records:
-        sc = r["scenario"]
-        scene_keys = [r["scene"]] + (["all"] if len(scenes[sc]) > 1 else [])
-        for scene in scene_keys:
-            for amb in (bool(r["ambiguous"]), None):
-                groups[(sc, scene, AMBIGUITY[amb], r["arbiter"])].append(r)
-    arb_order: list[str] = []
-    for r in records:
-        if r["arbiter"] not in arb_order:
-            arb_order.append(r["arbiter"])
-    sc_order = list(dict.fromkeys(r["scenario"] for r in records))
-    amb_order = ["ambiguous", "unambiguous", "all"]
-
-    def sort_key(k: tuple) -> tuple:
-        sc, scene, amb, arb = k
-        return (sc_order.index(sc), scene == "all", scene, amb_order.index(amb), arb_order.index(arb))
-
-    out = []
-    base_time: dict[tuple, float] = {}
-    for key in sorted(groups, key=sort_key):
-        recs = groups[key]
-        times = _finite(r.get("time_per_problem_s") for r in recs)
-        tpp = statistics.fmean(times) if times else float("nan")
-        if key[3] == baseline:
-            base_time[key[:3]] = tpp
-        ratios = _finite(r.get("coef_ratio") for r in recs)
-        ttg = mean_interval([r["time_to_goal"] for r in recs if r.get("time_to_goal") is not None], z)
-        md = mean_interval([r.get("mean_dist_human") for r in recs], z)
-        mdb = mean_interval([r.get("mean_dist_baseline") for r in recs], z)
-        plr = mean_interval([r.get("path_length_ratio") for r in recs], z)
-        out.append(
-            GroupStats(
-                scenario=key[0], scene=key[1], ambiguity=key[2], arbiter=key[3], n=len(recs),
-                collision=_rate(recs, "collision", z), deadlock=_rate(recs, "deadlock", z),
-                failure=_rate([dict(f=r["collision"] or r["deadlock"]) for r in recs], "f", z),
-                stop=sum(bool(r.get("stop")) for r in recs),
-                mean_dist=(md[0], md[1]), mean_dist_baseline=(mdb[0], mdb[1]),
-                coef_ratio_mean=statistics.fmean(ratios) if ratios else float("nan"),
-                coef_ratio_median=statistics.median(ratios) if ratios else float("nan"),
-                time_per_problem=tpp, overhead=float("nan"),
-                reached=sum(bool(r.get("reached_goal")) for r in recs),
-                time_to_goal=(ttg[0], ttg[1]), path_length_ratio=(plr[0], plr[1]),
-            )
-        )
-    for g in out:
-        b = base_time.get((g.scenario, g.scene, g.ambiguity))
-        if b is not None and g.arbiter != baseline and math.isfinite(g.time_per_problem):
-            g.overhead = g.time_per_problem - b
+        out[r["episode"]][r["arbiter"]] = r
     return out
 
 
-def _pct(c: tuple[int, float, float], n: int) -> str:
-    if n == 0:
-        return "–"
-    return f"{100 * c[0] / n:.1f} [{100 * c[1]:.1f}, {100 * c[2]:.1f}]"
-
-
-def _pm(m: tuple[float, float], digits: int = 3) -> str:
-    if not math.isfinite(m[0]):
-        return "–"
-    if not math.isfinite(m[1]):
-        return f"{m[0]:.{digits}f}"
-    return f"{m[0]:.{digits}f} ± {m[1]:.{digits}f}"
-
-
-def _sci(x: float) -> str:
-    return "–" if not math.isfinite(x) else ("0" if x == 0 else f"{x:.1e}")
-
-
-def _us(x: float) -> str:
-    return "–" if not math.isfinite(x) else f"{1e6 * x:.1f}"
-
-
-def table_one(stats: Sequence[GroupStats], *, gsc: str, csc: str) -> str:
-    """The Table I view: CSC vs GSC per (scenario, scene, ambiguity)."""
-    by = {(g.scenario, g.scene, g.ambiguity, g.arbiter): g for g in stats}
-    rows = []
-    seen = []
-    for g in stats:
-        k = (g.scenario, g.scene, g.ambiguity)
-        if k not in seen:
-            seen.append(k)
-    head = (
-        f"| scenario | scene | episodes | C_CSC ({csc}) % [95% CI] | μ_CSC (m) | C_GSC ({gsc}) % [95% CI] | μ_GSC (m) "
-        "| GSC stops % | GSC to CSC path (m) | μ(Z≠/Z=) mean | median | Δt (µs/problem) |"
-    )
-    rows.append(head)
-    rows.append("|" + "---|" * 12)
-    for k in seen:
-        c, s = by.get(k + (csc,)), by.get(k + (gsc,))
-        if c is None or s is None:
+def _groups(records: Sequence[dict[str, Any]]) -> list[tuple[str, str, str, list[str]]]:
+    """``(scenario, scene, subset, episode keys)`` in a stable order: scenes, then pooled."""
+    scen_order = list(dict.fromkeys(r["scenario"] for r in records))
+    eps: dict[tuple[str, str], list[str]] = defaultdict(list)
+    multi: dict[str, bool] = {}
+    seen: set[str] = set()
+    for r in records:
+        if r["episode"] in seen:
             continue
-        rows.append(
-            f"| {k[0]} | {k[1]} ({k[2]}) | {s.n} | {_pct(c.failure, c.n)} | {_pm(c.mean_dist)} | {_pct(s.failure, s.n)} "
-            f"| {_pm(s.mean_dist)} | {100 * s.stop / max(s.n, 1):.1f} | {_pm(s.mean_dist_baseline)} | {_sci(s.coef_ratio_mean)} "
-            f"| {_sci(s.coef_ratio_median)} "
-            f"| {_us(s.overhead)} |"
+        seen.add(r["episode"])
+        eps[(r["scenario"], r["scene"])].append(r["episode"])
+        multi[r["episode"]] = bool(r.get("both_multimodal"))
+    out = []
+    for subset in ("all", "both multimodal"):
+        for sc in scen_order:
+            scenes = [k[1] for k in eps if k[0] == sc]
+            rows = [(s, eps[(sc, s)]) for s in scenes]
+            if len(scenes) > 1:
+                rows.append(("pooled", [e for s in scenes for e in eps[(sc, s)]]))
+            for scene, keys in rows:
+                if subset != "all":
+                    keys = [k for k in keys if multi[k]]
+                out.append((sc, scene, subset, keys))
+    return out
+
+
+def _vals(eps: dict[str, dict[str, dict]], keys: Sequence[str], arbiter: str, field: str) -> list[float]:
+    out = []
+    for k in keys:
+        v = eps[k].get(arbiter, {}).get(field)
+        out.append(float("nan") if v is None else float(v))
+    return out
+
+
+def _clusters(eps: dict[str, dict[str, dict]], keys: Sequence[str]) -> list[str]:
+    return [str(next(iter(eps[k].values())).get("cluster", k)) for k in keys]
+
+
+def _mean(xs: Sequence[float]) -> float:
+    v = [x for x in xs if math.isfinite(x)]
+    return statistics.fmean(v) if v else float("nan")
+
+
+def _pd(eps: dict, keys: Sequence[str], a: str, b: str, field: str, cfg: MetricConfig) -> PairedDifference:
+    return paired_difference(
+        _vals(eps, keys, a, field), _vals(eps, keys, b, field), _clusters(eps, keys),
+        num_samples=cfg.bootstrap_samples, confidence=cfg.confidence, seed=cfg.bootstrap_seed,
+    )
+
+
+def paired_rows(records: Sequence[dict[str, Any]], *, gsc: str, csc: str, config: MetricConfig) -> list[Row]:
+    """The headline rows: one per (scenario, scene or pooled, subset)."""
+    eps = _by_episode(records)
+    rows = []
+    for sc, scene, subset, keys in _groups(records):
+        keys = [k for k in keys if gsc in eps[k] and csc in eps[k]]
+        if not keys:
+            continue
+        fail = _pd(eps, keys, csc, gsc, "failure", config)
+        first = next(iter(eps[keys[0]].values()))
+        rows.append({
+            "scenario": sc, "scene": scene, "subset": subset, "n": fail.n, "pedestrians": fail.clusters,
+            "robot_goal": first.get("robot_goal"), "oracle": bool(first.get("oracle")), "crowd": first.get("crowd", "replay"),
+            "failure": fail.as_dict(),
+            "excess_collision": _pd(eps, keys, csc, gsc, "excess_collision", config).as_dict(),
+            "collision": _pd(eps, keys, csc, gsc, "collision", config).as_dict(),
+            "freeze": _pd(eps, keys, csc, gsc, "freeze", config).as_dict(),
+            "mean_dist_human": _pd(eps, keys, csc, gsc, "mean_dist_human", config).as_dict(),
+            "progress": _pd(eps, keys, csc, gsc, "progress", config).as_dict(),
+            "gsc_stop": _mean(_vals(eps, keys, gsc, "stop")),
+            "human_collision": _mean([float(bool(next(iter(eps[k].values())).get("human_collision"))) for k in keys]),
+            "both_multimodal": _mean([float(bool(next(iter(eps[k].values())).get("both_multimodal"))) for k in keys]),
+            "modes_robot_gt1": _mean([float((next(iter(eps[k].values())).get("modes_robot") or 0) > 1) for k in keys]),
+            "modes_human_gt1": _mean([float((next(iter(eps[k].values())).get("modes_human") or 0) > 1) for k in keys]),
+            "overhead_s": _mean(_vals(eps, keys, gsc, "time_per_problem_s")) - _mean(_vals(eps, keys, csc, "time_per_problem_s")),
+        })
+    return rows
+
+
+def _scenario_level(records: Sequence[dict[str, Any]]) -> list[tuple[str, str, list[str]]]:
+    """Per scenario, all its episodes: ``(scenario, "pooled" or its one scene, keys)``."""
+    out, done = [], set()
+    groups = [g for g in _groups(records) if g[2] == "all"]
+    for sc, scene, _, keys in groups:
+        if sc in done:
+            continue
+        pooled = next((g for g in groups if g[0] == sc and g[1] == "pooled"), None)
+        if pooled is not None:
+            scene, keys = pooled[1], pooled[3]
+        done.add(sc)
+        out.append((sc, scene, keys))
+    return out
+
+
+def radius_sweep(records: Sequence[dict[str, Any]], *, gsc: str, csc: str, config: MetricConfig) -> list[Row]:
+    """Collisions at every radius of ``config.collision_radii``, per scenario, pooled over scenes.
+
+    Raw: ``min_person_distance < r``; excess: that, on an episode where the human's reference
+    path stays at least ``r`` from everyone.
+    """
+    eps = _by_episode(records)
+    kw = dict(num_samples=config.bootstrap_samples, confidence=config.confidence, seed=config.bootstrap_seed)
+    rows = []
+    for sc, scene, keys in _scenario_level(records):
+        keys = [k for k in keys if gsc in eps[k] and csc in eps[k]]
+        if not keys:
+            continue
+        cl = _clusters(eps, keys)
+        hd = [next(iter(eps[k].values())).get("human_min_person_distance") for k in keys]
+        hd = [math.inf if v is None else float(v) for v in hd]
+        d_csc = [math.inf if math.isnan(v) else v for v in _vals(eps, keys, csc, "min_person_distance")]
+        d_gsc = [math.inf if math.isnan(v) else v for v in _vals(eps, keys, gsc, "min_person_distance")]
+        for r in config.collision_radii:
+            hum = [float(d < r) for d in hd]
+            c_csc, c_gsc = [float(d < r) for d in d_csc], [float(d < r) for d in d_gsc]
+            x_csc = [a * (1 - h) for a, h in zip(c_csc, hum)]
+            x_gsc = [a * (1 - h) for a, h in zip(c_gsc, hum)]
+            rows.append({
+                "scenario": sc, "scene": scene, "radius": r, "n": len(keys), "human": _mean(hum),
+                "collision": paired_difference(c_csc, c_gsc, cl, binary=True, **kw).as_dict(),
+                "excess_collision": paired_difference(x_csc, x_gsc, cl, binary=True, **kw).as_dict(),
+            })
+    return rows
+
+
+def arbiter_rows(records: Sequence[dict[str, Any]], *, csc: str | None, config: MetricConfig) -> list[Row]:
+    """Every arbiter, per scenario pooled over its scenes (all episodes), against the baseline."""
+    eps = _by_episode(records)
+    arbs = list(dict.fromkeys(r["arbiter"] for r in records))
+    kw = dict(num_samples=config.bootstrap_samples, confidence=config.confidence, seed=config.bootstrap_seed)
+    rows = []
+    for sc, scene, keys in _scenario_level(records):
+        for a in arbs:
+            ks = [k for k in keys if a in eps[k]]
+            if not ks:
+                continue
+            cl = _clusters(eps, ks)
+            row: Row = {"scenario": sc, "scene": scene, "arbiter": a, "n": len(ks)}
+            for f in ("collision", "excess_collision", "freeze", "failure", "stop", "reached_destination"):
+                v = _vals(eps, ks, a, f)
+                ok = [math.isfinite(x) for x in v]
+                row[f] = cluster_bootstrap([x for x, o in zip(v, ok) if o], [c for c, o in zip(cl, ok) if o], **kw)
+            for f in ("mean_dist_human", "progress", "time_per_problem_s"):
+                row[f] = _mean(_vals(eps, ks, a, f))
+            if csc is not None and a != csc:
+                both = [k for k in ks if csc in eps[k]]
+                row["vs_baseline"] = _pd(eps, both, csc, a, "failure", config).as_dict() if both else None
+            rows.append(row)
+    return rows
+
+
+# ------------------------------------------------------------------------------------ markdown
+def _p(x: float) -> str:
+    return "–" if not math.isfinite(x) else f"{100 * x:.1f}"
+
+
+def _pts(d: dict) -> str:
+    if not math.isfinite(d["diff"]):
+        return "–"
+    return f"{100 * d['diff']:+.1f} [{100 * d['low']:+.1f}, {100 * d['high']:+.1f}]"
+
+
+def _pval(d: dict) -> str:
+    p = d.get("p_value")
+    if p is None:
+        return "–"
+    s = f"{p:.2g}" if p >= 1e-4 else "<1e-4"
+    return f"{s} ({d['b']}/{d['c']})"
+
+
+def _m(x: float, digits: int = 2) -> str:
+    return "–" if not math.isfinite(x) else f"{x:.{digits}f}"
+
+
+def headline_table(rows: Sequence[Row], *, gsc: str, csc: str) -> str:
+    head = (
+        f"| scenario | scene | subset | robot goal | episodes (pedestrians) | C_CSC % | C_GSC % | Δ C_CSC−C_GSC pts [95% CI] "
+        "| McNemar p (b/c) | excess coll. CSC / GSC % | freeze CSC / GSC % | GSC stops % | μ CSC / GSC (m) "
+        "| progress CSC / GSC (m) | both multimodal % |"
+    )
+    out = [head, "|" + "---|" * 15]
+    for r in rows:
+        f, x, z = r["failure"], r["excess_collision"], r["freeze"]
+        goal = f"{r['robot_goal']}{' (ORACLE)' if r['oracle'] else ''}" + ("" if r["crowd"] == "replay" else f", {r['crowd']} crowd")
+        out.append(
+            f"| {r['scenario']} | {r['scene']} | {r['subset']} | {goal} | {r['n']} ({r['pedestrians']}) | {_p(f['mean_a'])} | {_p(f['mean_b'])} "
+            f"| {_pts(f)} | {_pval(f)} | {_p(x['mean_a'])} / {_p(x['mean_b'])} | {_p(z['mean_a'])} / {_p(z['mean_b'])} "
+            f"| {_p(r['gsc_stop'])} | {_m(r['mean_dist_human']['mean_a'])} / {_m(r['mean_dist_human']['mean_b'])} "
+            f"| {_m(r['progress']['mean_a'])} / {_m(r['progress']['mean_b'])} | {_p(r['both_multimodal'])} |"
         )
-    return "\n".join(rows)
+    return "\n".join(out)
+
+
+def _sweep_table(rows: Sequence[Row]) -> str:
+    out = [
+        "| scenario | radius (m) | n | recorded human % | collision CSC / GSC % | Δ CSC−GSC pts [95% CI] | p "
+        "| excess CSC / GSC % | Δ excess pts [95% CI] | p |",
+        "|" + "---|" * 10,
+    ]
+    for r in rows:
+        c, x = r["collision"], r["excess_collision"]
+        out.append(
+            f"| {r['scenario']} | {r['radius']:.2f} | {r['n']} | {_p(r['human'])} | {_p(c['mean_a'])} / {_p(c['mean_b'])} | {_pts(c)} "
+            f"| {_pval(c)} | {_p(x['mean_a'])} / {_p(x['mean_b'])} | {_pts(x)} | {_pval(x)} |"
+        )
+    return "\n".join(out)
+
+
+def _ci(t: tuple[float, float, float]) -> str:
+    m, lo, hi = t
+    if not math.isfinite(m):
+        return "–"
+    return f"{100 * m:.1f} [{100 * lo:.1f}, {100 * hi:.1f}]"
+
+
+def _arbiter_table(rows: Sequence[Row]) -> str:
+    out = [
+        "| scenario | arbiter | n | failure % [95% CI] | excess coll. % | collision % | freeze % | stop % | μ (m) "
+        "| progress (m) | reached % | t/problem (µs) | Δ C_CSC−C_arbiter pts [95% CI] | p |",
+        "|" + "---|" * 14,
+    ]
+    for r in rows:
+        vb = r.get("vs_baseline")
+        t = r["time_per_problem_s"]
+        out.append(
+            f"| {r['scenario']} | {r['arbiter']} | {r['n']} | {_ci(r['failure'])} | {_p(r['excess_collision'][0])} | {_p(r['collision'][0])} "
+            f"| {_p(r['freeze'][0])} | {_p(r['stop'][0])} | {_m(r['mean_dist_human'], 3)} | {_m(r['progress'])} "
+            f"| {_p(r['reached_destination'][0])} | {'–' if not math.isfinite(t) else f'{1e6 * t:.1f}'} "
+            f"| {_pts(vb) if vb else '–'} | {_pval(vb) if vb else '–'} |"
+        )
+    return "\n".join(out)
+
+
+def summary_json(records: Sequence[dict[str, Any]], *, gsc: str | None, csc: str | None, config: MetricConfig) -> dict[str, Any]:
+    """Every table's rows as plain values (``summary.json``)."""
+    out: dict[str, Any] = {"arbiters": arbiter_rows(records, csc=csc, config=config)}
+    if gsc and csc:
+        out["headline"] = paired_rows(records, gsc=gsc, csc=csc, config=config)
+        out["radius_sweep"] = radius_sweep(records, gsc=gsc, csc=csc, config=config)
+    return out
 
 
 def markdown_summary(
-    stats: Sequence[GroupStats], *, gsc: str | None, csc: str | None, title: str = "Evaluation summary", notes: Sequence[str] = ()
+    tables: dict[str, Any], *, gsc: str | None, csc: str | None, title: str = "Evaluation summary", notes: Sequence[str] = ()
 ) -> str:
-    """The whole ``summary.md``: the Table I view, then every arbiter, then notes."""
+    """The whole ``summary.md`` from :func:`summary_json`'s tables."""
     parts = [f"# {title}", ""]
-    if gsc and csc:
+    if gsc and csc and tables.get("headline"):
         parts += [
-            "## Table I view (C = collision or deadlock rate)",
+            f"## CSC (`{csc}`) vs GSC (`{gsc}`), paired on the same episodes",
             "",
-            table_one(stats, gsc=gsc, csc=csc),
+            "C = failure = excess collision or freeze. Δ > 0: GSC fails less. Intervals: pedestrian-clustered "
+            "bootstrap; p: exact McNemar (b = only CSC fails, c = only GSC fails).",
+            "",
+            headline_table(tables["headline"], gsc=gsc, csc=csc),
+            "",
+            "## Collision radius sweep (all episodes)",
+            "",
+            _sweep_table(tables["radius_sweep"]),
             "",
         ]
-    parts += [
-        "## All arbiters",
-        "",
-        "| scenario | scene | ambiguity | arbiter | n | collision % [CI] | deadlock % [CI] | stop % | μ dist to human (m) "
-        "| μ(Z≠/Z=) | t/problem (µs) | Δt vs baseline (µs) | reached % | time to goal (s) | path length ratio |",
-        "|" + "---|" * 15,
-    ]
-    for g in stats:
-        parts.append(
-            f"| {g.scenario} | {g.scene} | {g.ambiguity} | {g.arbiter} | {g.n} | {_pct(g.collision, g.n)} | {_pct(g.deadlock, g.n)} "
-            f"| {100 * g.stop / max(g.n, 1):.1f} | {_pm(g.mean_dist)} | {_sci(g.coef_ratio_mean)} | {_us(g.time_per_problem)} "
-            f"| {_us(g.overhead)} | {100 * g.reached / max(g.n, 1):.1f} | {_pm(g.time_to_goal, 2)} | {_pm(g.path_length_ratio, 2)} |"
-        )
+    parts += ["## All arbiters (all episodes, pooled)", "", _arbiter_table(tables["arbiters"]), ""]
     if notes:
-        parts += ["", "## Notes", ""] + [f"- {n}" for n in notes]
+        parts += ["## Notes", ""] + [f"- {n}" for n in notes]
     return "\n".join(parts) + "\n"

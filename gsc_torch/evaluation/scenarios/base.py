@@ -1,0 +1,225 @@
+"""The scenario interface: episodes, built batches, rollouts.
+
+A scenario enumerates its episodes (:meth:`Scenario.episodes`, deterministic order, one
+:class:`EpisodeSpec` each), builds a batch of them at once (:meth:`Scenario.build` ->
+:class:`EpisodeBatch`: the human and robot beliefs, the human's path, the people and obstacles)
+and turns an arbiter into a shared path for the whole batch (:meth:`Scenario.rollout`).
+
+The scenarios (one module each): :mod:`.fork` (the paper's Fig. 5 and the irreconcilable case),
+:mod:`.crowd` (Sec. VI crowd replay on real recordings, and degraded teleoperation),
+:mod:`.closed_loop` (the platform executes the shared command; the crowd replays or reacts).
+
+Shapes: ``B`` episodes, ``T`` waypoints (``horizon``), ``M`` people, ``N`` obstacles,
+``D = 2T`` channel-major (see :mod:`gsc_torch.mixture`). Paths include the start:
+``(B x (T+1) x 2)`` at times ``t0 + k dt``.
+"""
+
+from __future__ import annotations
+
+import time
+import zlib
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import torch
+
+from ... import Arbiter, ArbitrationResult, GaussianMixture, flatten_trajectory, unflatten_trajectory
+
+__all__ = [
+    "EpisodeSpec",
+    "EpisodeBatch",
+    "Rollout",
+    "RunContext",
+    "Scenario",
+    "episode_seed",
+    "retime",
+    "cat_mixtures",
+]
+
+
+@dataclass
+class RunContext:
+    """What the runner hands every scenario before :meth:`Scenario.episodes`."""
+
+    data_root: str | None = None
+    dtype: torch.dtype = torch.float64
+    seeds: Sequence[int] = (0,)
+    timing_repeats: int = 1
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    """One episode: its deterministic id, the fields written to its records, and private indices."""
+
+    key: str
+    info: dict[str, Any]
+    ref: tuple = ()
+
+
+@dataclass
+class EpisodeBatch:
+    """A batch of built episodes (``B`` of them, all with ``T`` waypoints at spacing ``dt``).
+
+    Attributes:
+        specs: the episodes, in batch order.
+        dt: seconds between waypoints.
+        start: ``(B x 2)`` the platform at ``t0``.
+        goal: ``(B x 2)`` the operator's destination (metrics and plots; a scenario gives it to a
+            belief only where its configuration says so).
+        reference: ``(B x (T+1) x 2)`` the human's path (recorded, or intended in synthetic
+            scenarios) including the start.
+        people: ``(B x (T+1) x M x 2)`` people at the path's times, NaN = absent; or None.
+        obstacles, obstacle_radii: ``(B x N x 2)`` and ``(B x N)`` static obstacles; or None.
+        human, robot: the beliefs (at ``t0`` for a closed loop), ``(B x K x D)`` mixtures.
+        observed: ``(B x T_obs x 2)`` what the human model saw (NaN = missing), for plots.
+        extra: scenario-private tensors (e.g. for :meth:`ClosedLoopScenario.rollout`).
+    """
+
+    specs: list[EpisodeSpec]
+    dt: float
+    start: torch.Tensor
+    goal: torch.Tensor
+    reference: torch.Tensor
+    people: torch.Tensor | None
+    obstacles: torch.Tensor | None
+    obstacle_radii: torch.Tensor | None
+    human: GaussianMixture
+    robot: GaussianMixture
+    observed: torch.Tensor | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.specs)
+
+    @property
+    def horizon(self) -> int:
+        return self.reference.shape[1] - 1
+
+    def hold(self) -> torch.Tensor:
+        """``(B x D)``: the current position repeated (a stop stays in place)."""
+        return flatten_trajectory(self.start[:, None, :].expand(-1, self.horizon, 2))
+
+    def select(self, index: Sequence[int]) -> "EpisodeBatch":
+        """The sub-batch of episodes ``index`` (every tensor sliced along the batch)."""
+        idx = torch.as_tensor(list(index), dtype=torch.long)
+
+        def pick(v: Any) -> Any:
+            if isinstance(v, torch.Tensor) and v.dim() and v.shape[0] == len(self):
+                return v[idx]
+            if isinstance(v, GaussianMixture):
+                return v[idx]
+            return v
+
+        return EpisodeBatch(
+            specs=[self.specs[i] for i in idx.tolist()], dt=self.dt,
+            **{k: pick(getattr(self, k)) for k in ("start", "goal", "reference", "people", "obstacles", "obstacle_radii", "human", "robot", "observed")},
+            extra={k: pick(v) for k, v in self.extra.items()},
+        )
+
+
+@dataclass
+class Rollout:
+    """An arbiter's outcome on a batch: the path, whether it stopped, its compute time."""
+
+    path: torch.Tensor  # B x (T+1) x 2
+    stop: torch.Tensor  # B bool (any stop along a closed loop)
+    seconds: float  # arbiter compute time for the whole batch (all calls)
+    calls: int = 1  # arbiter calls per episode
+    result: ArbitrationResult | None = None  # the (first) arbitration result
+    pruned_mass: torch.Tensor | None = None
+    people: torch.Tensor | None = None  # B x (T+1) x M x 2: the crowd of *this* rollout where it reacts
+
+
+def cat_mixtures(parts: Sequence[GaussianMixture], index: torch.Tensor) -> GaussianMixture:
+    """Concatenate batch-1-D mixtures (padding K with ``-inf`` components), then take ``index``."""
+    K = max(p.num_components for p in parts)
+    logits, loc, cov = [], [], []
+    for p in parts:
+        pad = K - p.num_components
+        c = p.block_covariance
+        if pad:
+            eye = torch.eye(c.shape[-1], dtype=c.dtype, device=c.device).expand(c.shape[0], pad, c.shape[-3], -1, -1)
+            logits.append(torch.cat([p.logits, p.logits.new_full((p.logits.shape[0], pad), float("-inf"))], -1))
+            loc.append(torch.cat([p.loc, p.loc.new_zeros(p.loc.shape[0], pad, p.loc.shape[-1])], -2))
+            cov.append(torch.cat([c, eye], -4))
+        else:
+            logits.append(p.logits)
+            loc.append(p.loc)
+            cov.append(c)
+    return GaussianMixture._raw(torch.cat(logits)[index], torch.cat(loc)[index], torch.cat(cov)[index], None)
+
+
+def retime(paths: torch.Tensor, start: torch.Tensor, speed: torch.Tensor, dt: float) -> torch.Tensor:
+    """Re-time paths ``(B x K x T x 2)`` from ``start (B x 2)`` to move at ``speed (B)`` (m/s).
+
+    Each path keeps its route (the polyline through its waypoints) and is re-sampled by arc
+    length at ``speed * k * dt``, stopping at its end.
+    """
+    B, K, T, _ = paths.shape
+    pts = torch.cat([start[:, None, None, :].expand(B, K, 1, 2), paths], 2)  # B K T+1 2
+    seg = (pts[:, :, 1:] - pts[:, :, :-1]).norm(dim=-1)
+    cum = torch.cat([seg.new_zeros(B, K, 1), seg.cumsum(-1)], -1)  # B K T+1
+    k = torch.arange(1, T + 1, dtype=paths.dtype, device=paths.device)
+    target = torch.minimum(speed[:, None, None] * dt * k, cum[..., -1:])  # B K T
+    j = torch.searchsorted(cum.contiguous(), target.contiguous(), right=True).clamp(1, T)
+    c0, c1 = cum.gather(2, j - 1), cum.gather(2, j)
+    f = ((target - c0) / (c1 - c0).clamp_min(1e-12)).clamp(0.0, 1.0)[..., None]
+    p0 = pts.gather(2, (j - 1)[..., None].expand(B, K, T, 2))
+    p1 = pts.gather(2, j[..., None].expand(B, K, T, 2))
+    return p0 + f * (p1 - p0)
+
+
+def episode_seed(key: str, seed: int) -> int:
+    """A 63-bit seed from an episode id and a run seed: independent of batching and sharding."""
+    return (zlib.crc32(key.encode()) << 20) ^ (int(seed) & 0xFFFFF)
+
+
+def _arbitrate(
+    arbiter: Arbiter, human: GaussianMixture, robot: GaussianMixture, hold: torch.Tensor, repeats: int = 1
+) -> tuple[ArbitrationResult, float]:
+    """The arbiter's result and its compute time (the median of ``repeats`` timed calls)."""
+    times = []
+    with torch.no_grad():
+        for _ in range(max(1, repeats)):
+            t = time.perf_counter()
+            out = arbiter(human, robot, hold=hold)
+            times.append(time.perf_counter() - t)
+    return out, sorted(times)[len(times) // 2]
+
+
+class Scenario:
+    """Base class of the evaluation scenarios (see the module docstring).
+
+    Args:
+        name: the scenario's name in records, ids and tables.
+    """
+
+    name: str = "scenario"
+
+    def __init__(self, name: str | None = None) -> None:
+        if name is not None:
+            self.name = name
+        if not self.name or any(c in self.name for c in "/|\\ "):
+            raise ValueError(f"scenario name must be non-empty without '/', '|', '\\' or spaces, got {self.name!r}")
+
+    def setup(self, context: RunContext) -> None:
+        """Load data, build models; called once per process before :meth:`episodes`."""
+        self.context = context
+
+    def episodes(self) -> list[EpisodeSpec]:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def build(self, specs: Sequence[EpisodeSpec]) -> EpisodeBatch:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def reference_rollout(self, batch: EpisodeBatch) -> Rollout:
+        """The human's own path, scored like an arbiter's (``human_recorded``): the recorded one."""
+        B = len(batch)
+        return Rollout(batch.reference, torch.zeros(B, dtype=torch.bool, device=batch.start.device), float("nan"), 0)
+
+    def rollout(self, batch: EpisodeBatch, arbiter: Arbiter) -> Rollout:
+        """Open loop: the shared path is the arbiter's command for the whole batch, in one call."""
+        out, sec = _arbitrate(arbiter, batch.human, batch.robot, batch.hold(), self.context.timing_repeats)
+        path = torch.cat([batch.start[:, None], unflatten_trajectory(out.command)], 1)
+        return Rollout(path, out.stop, sec, 1, out, out.pruned_mass)
+
