@@ -14,8 +14,9 @@ from gsc_torch.evaluation.metrics import (
     coefficient_ratio,
     intention_ambiguity,
     mean_interval,
+    frozen,
+    min_person_distance,
     path_metrics,
-    stalled,
     time_to_goal,
     wilson_interval,
 )
@@ -64,15 +65,16 @@ def test_mean_distance_time_to_goal_and_length_ratio():
     ref[0, 0] = path[0, 0]
     cfg = MetricConfig(goal_radius=0.5)
     m = path_metrics(
-        path, reference=ref, goal=torch.tensor([[4.0, 0.0]], dtype=D64), dt=0.5, people=None, obstacles=None,
-        obstacle_radii=None, free_path=torch.tensor([True]), config=cfg,
+        path, reference=ref, destination=torch.tensor([[4.0, 0.0]], dtype=D64), dt=0.5, people=None, obstacles=None,
+        obstacle_radii=None, free_path=torch.tensor([True]), human_collision=torch.tensor([False]), config=cfg,
     )
     assert math.isclose(float(m.mean_dist_human), 1.0)
     # the goal radius 0.5 is crossed at x = 3.5, half way between waypoints 3 and 4: t = 3.5 * 0.5 s
-    assert math.isclose(float(m.time_to_goal), 1.75)
+    assert math.isclose(float(m.time_to_destination), 1.75)
+    assert math.isclose(float(m.progress), 4.0)  # from 4 m to 0 m away
     # the human's path: from the start (0, 0) up to (1, 1), then 3 m along y = 1
     assert math.isclose(float(m.path_length_ratio), 4.0 / (math.sqrt(2.0) + 3.0))
-    assert not bool(m.collision) and not bool(m.deadlock)
+    assert not bool(m.collision) and not bool(m.freeze) and not bool(m.failure)
 
 
 def test_time_to_goal_never_is_nan():
@@ -80,16 +82,64 @@ def test_time_to_goal_never_is_nan():
     assert math.isnan(float(time_to_goal(path, torch.tensor([[10.0, 0.0]], dtype=D64), 0.4, 0.5)))
 
 
-def test_stall_and_deadlock_need_a_free_path():
-    hold = torch.zeros(1, 7, 2, dtype=D64)  # stays in place
-    goal = torch.tensor([[5.0, 0.0]], dtype=D64)
-    assert bool(stalled(hold, goal, 0.4, deadlock_time=2.0, deadlock_progress=0.2, goal_radius=0.5))
-    moving = straight(6)
-    assert not bool(stalled(moving, goal, 0.4, deadlock_time=2.0, deadlock_progress=0.2, goal_radius=0.5))
+def _kw(reference, destination, **over):
     cfg = MetricConfig()
-    kw = dict(reference=moving, goal=goal, dt=0.4, people=None, obstacles=None, obstacle_radii=None, config=cfg)
-    assert bool(path_metrics(hold, free_path=torch.tensor([True]), **kw).deadlock)
-    assert not bool(path_metrics(hold, free_path=torch.tensor([False]), **kw).deadlock)
+    kw = dict(reference=reference, destination=destination, dt=0.4, people=None, obstacles=None, obstacle_radii=None,
+              free_path=torch.tensor([True]), human_collision=torch.tensor([False]), config=cfg)
+    kw.update(over)
+    return kw
+
+
+def test_a_frozen_platform_freezes_only_when_the_operator_wanted_to_move_and_could():
+    hold = torch.zeros(1, 13, 2, dtype=D64)  # stays in place for 4.8 s
+    walk = straight(12, 0.5)  # the human walks at 1.25 m/s
+    far = torch.tensor([[20.0, 0.0]], dtype=D64)
+    f = dict(freeze_time=2.0, freeze_speed=0.1, goal_radius=0.5)
+    assert bool(frozen(hold, walk, far, 0.4, **f))
+    assert not bool(frozen(walk, walk, far, 0.4, **f))
+    # the human stood still too: stopping with them is not a freeze
+    assert not bool(frozen(hold, hold, far, 0.4, **f))
+    assert bool(path_metrics(hold, **_kw(walk, far)).freeze)
+    assert bool(path_metrics(hold, **_kw(walk, far)).failure)
+    # no collision-free path existed: holding is not a freeze either
+    assert not bool(path_metrics(hold, **_kw(walk, far, free_path=torch.tensor([False]))).freeze)
+
+
+def test_overshooting_or_passing_the_destination_is_never_a_freeze():
+    walk = straight(12, 0.5)  # 0 .. 6 m along x
+    dest = torch.tensor([[3.0, 0.0]], dtype=D64)  # passed half-way: the distance to it grows again
+    f = dict(freeze_time=2.0, freeze_speed=0.1, goal_radius=0.5)
+    assert not bool(frozen(walk, walk, dest, 0.4, **f))
+    # reaching the destination, then stopping there, is not a freeze
+    arrive = walk.clone()
+    arrive[0, 7:] = arrive[0, 6]  # at x = 3 from step 6 on
+    assert not bool(frozen(arrive, walk, dest, 0.4, **f))
+    # stopping 2 m short of it is
+    short = walk.clone()
+    short[0, 3:] = short[0, 2]
+    assert bool(frozen(short, walk, dest, 0.4, **f))
+
+
+def test_excess_collisions_are_zero_for_the_recorded_path_itself():
+    walk = straight(6, 0.5)
+    people = torch.full((1, 7, 1, 2), float("nan"), dtype=D64)
+    people[0, :, 0] = walk[0] + torch.tensor([0.0, 0.2], dtype=D64)  # a companion 0.2 m beside the walker
+    d = min_person_distance(walk, people)
+    assert math.isclose(float(d), 0.2, abs_tol=1e-12)
+    human_collision = d < 0.35
+    m = path_metrics(walk, **_kw(walk, torch.tensor([[9.0, 0.0]], dtype=D64), people=people, human_collision=human_collision))
+    assert bool(m.collision) and not bool(m.excess_collision) and not bool(m.failure)
+    # another path that meets the companion while the human did not collide counts
+    other = walk + torch.tensor([0.0, 0.3], dtype=D64)
+    m2 = path_metrics(other, **_kw(walk, torch.tensor([[9.0, 0.0]], dtype=D64), people=people, human_collision=torch.tensor([False])))
+    assert bool(m2.collision) and bool(m2.excess_collision) and bool(m2.failure)
+
+
+def test_metric_config_checks_its_keys():
+    for bad in (dict(freeze_time=0.0), dict(freeze_speed=-1.0), dict(collision_radii=[]), dict(collision_radii=[0.3, -1]),
+                dict(bootstrap_samples=0), dict(person_radius=float("nan"))):
+        with pytest.raises(ValueError, match="metrics."):
+            MetricConfig(**bad)
 
 
 @pytest.mark.parametrize("k,n", [(0, 10), (3, 10), (10, 10), (17, 250)])
