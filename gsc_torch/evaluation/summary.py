@@ -221,7 +221,8 @@ def headline_table(rows: Sequence[Row], *, gsc: str, csc: str) -> str:
     out = [head, "|" + "---|" * 15]
     for r in rows:
         f, x, z = r["failure"], r["excess_collision"], r["freeze"]
-        goal = f"{r['robot_goal']}{' (ORACLE)' if r['oracle'] else ''}" + ("" if r["crowd"] == "replay" else f", {r['crowd']} crowd")
+        goal = "–" if r["robot_goal"] is None else f"{r['robot_goal']}{' (ORACLE)' if r['oracle'] else ''}"
+        goal += "" if r["crowd"] in (None, "replay") else f", {r['crowd']} crowd"
         out.append(
             f"| {r['scenario']} | {r['scene']} | {r['subset']} | {goal} | {r['n']} ({r['pedestrians']}) | {_p(f['mean_a'])} | {_p(f['mean_b'])} "
             f"| {_pts(f)} | {_pval(f)} | {_p(x['mean_a'])} / {_p(x['mean_b'])} | {_p(z['mean_a'])} / {_p(z['mean_b'])} "

@@ -63,7 +63,8 @@ def test_crowd_table_matches_the_data_layer():
         track = rec.tracks[sp.info["agent"]]
         k = int(abs(track.t - sp.info["t0"]).argmin())
         assert torch.allclose(batch.start[i], torch.tensor(track.xy[k]))
-        assert torch.allclose(batch.goal[i], torch.tensor(track.xy[k + 12]))
+        assert torch.allclose(batch.reference[i, -1], torch.tensor(track.xy[k + 12]))
+        assert torch.allclose(batch.goal[i], torch.tensor(track.xy[-1]))  # the destination: the track's end
 
 
 @needs_data
@@ -94,7 +95,7 @@ def test_small_real_crowd_replay_config_end_to_end(tmp_path, capsys):
     run = tmp_path / "ci"
     assert main(["--config", str(REPO / "configs" / "ci_crowd_small.yaml"), "--run_dir", str(run), "--data_root", str(ROOT), "--progress", "false"]) == 0
     out = capsys.readouterr().out
-    assert "crowd_replay | zara1 (all) | 96 |" in out
+    assert "| crowd_replay | zara1 | all | destinations | 96 (" in out
     recs = [json.loads(line) for line in (run / "episodes.jsonl").read_text().splitlines()]
     assert len(recs) == 96 * 4  # 3 arbiters + the recorded human path
     assert len({r["id"] for r in recs}) == len(recs)
@@ -109,7 +110,7 @@ def test_scene_table_interpolates_people_annotated_off_phase():
     import numpy as np
 
     from gsc_torch.data import Recording, Track
-    from gsc_torch.evaluation.scenarios import _scene_table
+    from gsc_torch.evaluation.scenarios.crowd import _scene_table
 
     t = np.arange(10) * 0.4
     a = Track("a", t, np.stack([t, np.zeros(10)], 1))

@@ -32,7 +32,7 @@ def test_cli_fig5_config_end_to_end(tmp_path, capsys):
     run = tmp_path / "fig5"
     assert main(["--config", str(REPO / "configs" / "fig5.yaml"), "--run_dir", str(run), "--timing_repeats", "1"]) == 0
     out = capsys.readouterr().out
-    assert "Table I view" in out and "| fig5 | fork (ambiguous) | 1 | 100.0" in out  # CSC fails, 1 episode
+    assert "paired on the same episodes" in out and "| fig5 | fork | all | – | 1 (1) | 100.0 | 0.0 |" in out  # CSC fails, GSC not
     for f in ("config.yaml", "episodes.jsonl", "summary.md", "summary.json", "run.json", "plots/scene_fig5_0.png", "plots/metrics_fig5.png"):
         assert (run / f).is_file(), f
     assert (run / "plots" / "scene_fig5_0.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

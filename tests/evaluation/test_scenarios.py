@@ -36,8 +36,9 @@ def test_fig5_gsc_goes_left_collision_free_and_mixture_blend_collides(tmp_path):
     assert out.result.pairs[0].tolist() == [[0, 0], [1, 1]]
 
     recs = _run(ObstacleForkScenario(), {"gsc": GSCArbiter(), **CSC}, tmp_path)
-    assert recs["gsc"]["ambiguous"] and not recs["gsc"]["collision"] and not recs["gsc"]["deadlock"]
+    assert recs["gsc"]["ambiguous"] and not recs["gsc"]["collision"] and not recs["gsc"]["freeze"]
     assert recs["mixture_blend"]["collision"] and recs["linear_blend"]["collision"]
+    assert recs["mixture_blend"]["excess_collision"] and recs["mixture_blend"]["failure"]  # the human's path is free
     assert recs["human_recorded"]["collision"] is False
     # GSC stays close to the human's (left) path; the blend is pulled into the obstacle
     assert recs["gsc"]["mean_dist_human"] < 0.5 * recs["mixture_blend"]["mean_dist_human"]
@@ -59,7 +60,8 @@ def test_irreconcilable_gsc_stops_and_holds_csc_moves(tmp_path):
 
     recs = _run(scen, {"gsc": GSCArbiter(), **CSC}, tmp_path)
     assert recs["gsc"]["stop"] and not recs["gsc"]["collision"]
-    assert recs["gsc"]["deadlock"]  # a stop while a free path exists is scored as a deadlock
+    assert recs["gsc"]["freeze"] and recs["gsc"]["failure"]  # a stop while the operator could and wanted to move
+    assert not recs["human_recorded"]["freeze"] and not recs["human_recorded"]["excess_collision"]
     assert recs["mixture_blend"]["collision"]
     assert not recs["gsc"]["ambiguous"]  # one mode a side: no intention ambiguity
 

@@ -21,6 +21,7 @@ from .crowd import CrowdReplayScenario
 __all__ = ["ClosedLoopScenario", "SocialForceCrowd"]
 
 CrowdModel = Literal["replay", "social_force"]
+_MIN_SPEED = 1e-3  # preferred speeds below this (m/s) are raised to it: the simulator divides by them
 
 
 class SocialForceCrowd:
@@ -80,7 +81,7 @@ class SocialForceCrowd:
             s[0, 6:8], s[0, 8], s[0, 9] = platform[b].to(self.dtype), tau, 0.0
             s[1:, 0:2], s[1:, 2:4] = now[b, idx], vel[b, idx]
             s[1:, 6:8] = destinations[b, idx].to(self.dtype)
-            s[1:, 8], s[1:, 9] = tau, speed[b, idx]
+            s[1:, 8], s[1:, 9] = tau, speed[b, idx].clamp_min(_MIN_SPEED)
             self.states.append(s)
 
     def positions(self) -> torch.Tensor:
@@ -100,7 +101,7 @@ class SocialForceCrowd:
         with torch.no_grad():
             for b in range(self.B):
                 s = self.states[b].clone()
-                s[0, 6:8], s[0, 9] = aim[b].to(self.dtype), float(speed[b])
+                s[0, 6:8], s[0, 9] = aim[b].to(self.dtype), max(float(speed[b]), _MIN_SPEED)
                 s = self.sim(s).detach()
                 self.states[b] = s
                 cmd[b] = s[0, 0:2]
