@@ -30,6 +30,7 @@ __all__ += [
 # --- human model (intent GP mixture + plain checkpoints) -----------------------------------
 from .human import KERNELS, HumanFrame, HumanIntentModel, HumanIntentTracker, synthetic_walks  # noqa: E402
 from .human_checkpoint import CheckpointError, load_checkpoint, save_checkpoint  # noqa: E402
+from .human_kalman import IntegratedWienerKernel, KalmanFilterCV, integrated_wiener_covariance  # noqa: E402
 from .human_kmeans import KMeansResult, kmeans  # noqa: E402
 
 __all__ += [
@@ -37,8 +38,11 @@ __all__ += [
     "HumanFrame",
     "HumanIntentModel",
     "HumanIntentTracker",
+    "IntegratedWienerKernel",
     "KERNELS",
+    "KalmanFilterCV",
     "KMeansResult",
+    "integrated_wiener_covariance",
     "kmeans",
     "load_checkpoint",
     "save_checkpoint",
