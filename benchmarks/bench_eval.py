@@ -5,7 +5,7 @@
 
 Runs ``gsc-eval`` on the config in a fresh run folder (removed first, so nothing is resumed),
 then prints the wall time (process start to summary, data loading and models included), the
-episode count per scene and the Table I view of the summary.
+episode count per scene and the paired CSC-vs-GSC headline table of the summary.
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"episodes per scene: {dict(per_scene)}   total: {sum(per_scene.values())}")
     print(f"wall time: {wall:.1f} s (imports, data, models, arbitration, records, summary)")
     print()
-    print(out["table_one"])
+    print(out["headline"])
     (run_dir / "bench.json").write_text(json.dumps({"wall_seconds": wall, "episodes": dict(per_scene)}, indent=1))
     return 0
 

@@ -10,9 +10,9 @@ scenarios:
       scenes: [zara1]
       stride: 4
       max_episodes_per_scene: 96
-      human_model:   # the shipped learned model (trained on all ETH/UCY scenes: in-sample here)
+      human_model:   # the leave-one-scene-out model trained without zara1 (out of sample)
         class_path: gsc_torch.evaluation.HumanCheckpoint
-        init_args: {path: checkpoints/human_eth_ucy.pt}
+        init_args: {path: checkpoints/human_loo_zara1.pt}
       robot_speed: operator
       robot_model:
         class_path: gsc_torch.models.RobotIntentModel

@@ -1,6 +1,11 @@
-# Sec. VI / Table I on real crowds: every eligible pedestrian window of the five ETH/UCY test
-# scenes is an episode (the pedestrian is the operator, the others the crowd, the robot plans
-# from the same position). Needs the recordings: data_root, or null = env GSC_DATA_ROOT.
+# Sec. VI / Table I on the five ETH/UCY scenes, the honest protocol (the README's headline):
+# every eligible pedestrian window after the first 30 % of its recording is an episode (the
+# pedestrian is the operator, the others the crowd). No belief sees any position recorded after t0:
+# the human model sees the operator's past 3.2 s; the robot plans from the same position among the
+# crowd (forecast by constant velocity from their last two positions) towards the scene's
+# destinations learned from the tracks that ended in the first 30 % of the recording, weighted by
+# the operator's heading. Paired statistics, clustered by pedestrian. Needs the recordings:
+# data_root, or null = env GSC_DATA_ROOT.
 #   gsc-eval --config configs/crowd_all.yaml
 run_dir: runs/crowd_all
 data_root: null
@@ -14,11 +19,19 @@ scenarios:
       dt: 0.4
       stride: 1
       min_speed: 0.2
-      max_episodes_per_scene: 4000
+      max_episodes_per_scene: 3000
       crowd_forecast: constant_velocity
-      human_model:   # the shipped learned model (trained on all ETH/UCY scenes: in-sample here)
-        class_path: gsc_torch.evaluation.HumanCheckpoint
-        init_args: {path: checkpoints/human_eth_ucy.pt}
+      robot_goal: destinations
+      destination_split: 0.3
+      human_model:   # out of sample everywhere: each scene gets the model trained without it
+        class_path: gsc_torch.evaluation.LeaveOneSceneOutHumanModel
+        init_args:
+          paths:
+            eth: checkpoints/human_loo_eth.pt
+            hotel: checkpoints/human_loo_hotel.pt
+            univ: checkpoints/human_loo_univ.pt
+            zara1: checkpoints/human_loo_zara1.pt
+            zara2: checkpoints/human_loo_zara2.pt
       robot_speed: operator
       robot_model:
         class_path: gsc_torch.models.RobotIntentModel
@@ -49,9 +62,10 @@ arbiters:
     init_args: {threshold: 0.5}
 baseline: csc_mixture_blend
 gsc: gsc
-metrics:
+metrics:   # every threshold is printed in the summary
   person_radius: 0.35
-  deadlock_time: 2.0
-  deadlock_progress: 0.2
+  collision_radii: [0.2, 0.25, 0.3, 0.35, 0.4, 0.5]
+  freeze_time: 2.0
+  freeze_speed: 0.1
   goal_radius: 0.5
-chunk_size: 2048
+chunk_size: 1024

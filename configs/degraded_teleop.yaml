@@ -15,9 +15,15 @@ scenarios:
       delay: 2
       stride: 2
       max_episodes_per_scene: 500
-      human_model:   # the shipped learned model (trained on all ETH/UCY scenes: in-sample here)
-        class_path: gsc_torch.evaluation.HumanCheckpoint
-        init_args: {path: checkpoints/human_eth_ucy.pt}
+      human_model:   # out of sample everywhere: each scene gets the model trained without it
+        class_path: gsc_torch.evaluation.LeaveOneSceneOutHumanModel
+        init_args:
+          paths:
+            eth: checkpoints/human_loo_eth.pt
+            hotel: checkpoints/human_loo_hotel.pt
+            univ: checkpoints/human_loo_univ.pt
+            zara1: checkpoints/human_loo_zara1.pt
+            zara2: checkpoints/human_loo_zara2.pt
       robot_speed: operator
       robot_model:
         class_path: gsc_torch.models.RobotIntentModel
