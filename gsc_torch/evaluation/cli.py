@@ -5,7 +5,8 @@ Usage::
     gsc-eval --config configs/fig5.yaml                 # the paper's Fig. 5, seconds, no data
     gsc-eval --config configs/crowd_all.yaml            # five ETH/UCY scenes (GSC_DATA_ROOT)
     gsc-eval --config configs/fig5.yaml --print_config  # the resolved config, then exit
-    gsc-eval --config configs/crowd_eth.yaml --run_dir runs/mine --chunk_size 1024
+    gsc-eval --config configs/crowd_all.yaml --run_dir runs/mine --chunk_size 512
+    torchrun --nproc_per_node 2 -m gsc_torch.evaluation.cli --config configs/crowd_all.yaml
 
 Every key of :class:`~gsc_torch.evaluation.runner.Evaluation` is a config key / flag; scenarios,
 arbiters and intent models are ``class_path`` / ``init_args`` blocks. The resolved config is
@@ -56,16 +57,51 @@ def build_evaluation(argv: Sequence[str] | None = None) -> Evaluation:
     return ev
 
 
+def _user_error(e: BaseException) -> str | None:
+    """One line for an error the user can act on (None: a bug, show the traceback)."""
+    import errno
+    import json
+
+    if isinstance(e, OSError):
+        hint = {errno.ENOSPC: "free disk space, then rerun the same command to resume",
+                errno.EROFS: "the file system is read-only: pass --run_dir on a writable disk",
+                errno.EACCES: "permission denied: pass --run_dir in a folder you can write"}.get(e.errno or -1, "check the path")
+        where = f" {e.filename!r}" if getattr(e, "filename", None) else ""
+        return f"{type(e).__name__}{where}: {e.strerror or e}; {hint}"
+    if isinstance(e, json.JSONDecodeError):
+        return f"a JSON file could not be read ({e}); delete the run folder or pass --run_dir <another folder>"
+    if isinstance(e, (ValueError, TypeError, KeyError, RuntimeError, LookupError)):
+        return f"{e}"
+    return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Parse, instantiate, set up (config errors end here with a message), then run."""
+    """Parse, instantiate, set up, run. A user error (bad config value, missing data or checkpoint,
+    a run folder in use or holding another run, a full or read-only disk) is one line on stderr and
+    exit code 2; ``--debug`` (or ``GSC_DEBUG=1``) shows the traceback instead. Ctrl-C exits 130:
+    rerun the same command to resume."""
+    import os
+
+    args = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in args or os.environ.get("GSC_DEBUG", "") not in ("", "0")
+    args = [a for a in args if a != "--debug"]
     try:
-        ev = build_evaluation(argv)
-    except (ValueError, TypeError, FileNotFoundError, RuntimeError) as e:
-        print(f"gsc-eval: error: {e}", file=sys.stderr)
+        ev = build_evaluation(args)
+        out = ev.run()
+    except KeyboardInterrupt:
+        print("gsc-eval: interrupted; rerun the same command to resume (finished chunks are kept)", file=sys.stderr)
+        return 130
+    except SystemExit:
+        raise
+    except Exception as e:  # noqa: BLE001 - classified below; bugs re-raise
+        msg = _user_error(e)
+        if debug or msg is None:
+            raise
+        print(f"gsc-eval: error: {msg}", file=sys.stderr)
         return 2
-    out = ev.run()
-    print(out["summary"])
-    print(f"run folder: {ev.run_dir} (episodes.jsonl, summary.md, plots/: {', '.join(out['plots']) or 'none'})")
+    if out["summary"]:
+        print(out["summary"])
+        print(f"run folder: {ev.run_dir} (episodes.jsonl, summary.md, plots/: {', '.join(out['plots']) or 'none'})")
     return 0
 
 

@@ -18,8 +18,12 @@ Protocol (one file per chunk, renamed atomically):
 * Several processes: process ``r`` of ``W`` takes the chunks with ``i % W == r`` (they share the
   folder; no two write the same file). The merged records are those of one process, because the
   batches are the same.
-* The run folder remembers a fingerprint of the resolved configuration (``run.json``); resuming
-  with a different configuration is refused rather than mixing two runs.
+* The run folder remembers a fingerprint of everything that decides the records (``run.json``:
+  the resolved configuration, the content hash of every file it references, size and mtime of
+  every data file read, the package version); resuming with any part different is refused, and
+  the refusal says which part differs. Records without a ``run.json`` are refused too.
+* One run at a time: :class:`RunLock` holds an exclusive lock on the folder (``filelock``,
+  released by the OS if the holder dies); a second run on it stops at once, naming the holder.
 * At the end the chunks are merged, sorted by id, into ``episodes.jsonl`` (atomically too).
 
 Records hold plain JSON values; a NaN is written as ``null``.
@@ -34,7 +38,12 @@ import os
 from pathlib import Path
 from typing import Any, Iterable
 
-__all__ = ["RecordStore", "atomic_write_text", "config_fingerprint", "jsonable"]
+__all__ = ["RecordStore", "RunLock", "RunFolderError", "atomic_write_text", "config_fingerprint", "file_digest", "jsonable"]
+
+
+class RunFolderError(RuntimeError):
+    """The run folder cannot be used as asked (in use, another experiment, corrupt); the message
+    says why and what to do."""
 
 
 def jsonable(v: Any) -> Any:
@@ -83,6 +92,75 @@ def config_fingerprint(config: dict[str, Any]) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
+def file_digest(path: str | Path) -> str:
+    """SHA-256 of a file's content."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
+    """What differs between two fingerprints, in words."""
+    out = []
+    for part in sorted(set(old) | set(new)):
+        a, b = old.get(part), new.get(part)
+        if a == b:
+            continue
+        if isinstance(a, dict) and isinstance(b, dict):
+            for k in sorted(set(a) | set(b)):
+                if a.get(k) != b.get(k):
+                    what = "added" if k not in a else ("removed" if k not in b else "changed")
+                    out.append(f"{part} {k!r} {what}")
+        else:
+            out.append(f"{part} changed ({str(a)[:16]} -> {str(b)[:16]})")
+    return out
+
+
+class RunLock:
+    """Exclusive lock on a run folder for the life of a run (a context manager).
+
+    Raises:
+        RunFolderError: another process holds the folder (its pid, host and start time named).
+    """
+
+    def __init__(self, run_dir: str | Path) -> None:
+        self.run_dir = Path(run_dir)
+        self.owner = self.run_dir / ".gsc-eval.owner.json"
+        self._lock: Any = None
+
+    def __enter__(self) -> "RunLock":
+        import socket
+        import time
+
+        from filelock import FileLock, Timeout
+
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        lock = FileLock(str(self.run_dir / ".gsc-eval.lock"), timeout=0)
+        try:
+            lock.acquire()
+        except Timeout:
+            try:
+                who = json.loads(self.owner.read_text())
+                holder = f"gsc-eval pid {who.get('pid')} on {who.get('host')} since {who.get('started')}"
+            except (OSError, ValueError):
+                holder = "another gsc-eval process"
+            raise RunFolderError(
+                f"run folder {self.run_dir} is in use by {holder}; wait for it to finish or pass --run_dir <another folder>"
+            ) from None
+        self._lock = lock
+        atomic_write_text(self.owner, json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
+                                                  "started": time.strftime("%Y-%m-%d %H:%M:%S")}) + "\n")
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        if self._lock is not None:
+            self.owner.unlink(missing_ok=True)
+            self._lock.release()
+            self._lock = None
+
+
 class RecordStore:
     """The ``records/`` folder of a run (see the module docstring for the protocol)."""
 
@@ -90,28 +168,40 @@ class RecordStore:
         self.run_dir = Path(run_dir)
         self.dir = self.run_dir / "records"
 
-    def prepare(self, fingerprint: str, *, clean: bool = True) -> bool:
+    def prepare(self, fingerprint: dict[str, Any], *, clean: bool = True) -> bool:
         """Create the folders, check the fingerprint; returns True when resuming a run.
 
         Raises:
-            RuntimeError: the folder holds records of another configuration.
+            RunFolderError: the folder holds records of another run (what differs is named),
+                records without ``run.json``, or a corrupt ``run.json``.
         """
         self.dir.mkdir(parents=True, exist_ok=True)
         meta = self.run_dir / "run.json"
+        has_records = any(self.dir.glob("*.jsonl"))
         resuming = False
         if meta.exists():
-            old = json.loads(meta.read_text()).get("fingerprint")
-            has_records = any(self.dir.glob("*.jsonl"))
+            try:
+                old = json.loads(meta.read_text()).get("fingerprint")
+            except (ValueError, AttributeError):
+                raise RunFolderError(
+                    f"{meta} is corrupt (not the JSON gsc-eval writes); delete the run folder or pass --run_dir <another folder>"
+                ) from None
             if old != fingerprint and has_records:
-                raise RuntimeError(
-                    f"run folder {self.run_dir} holds records of another configuration "
-                    f"(fingerprint {str(old)[:12]} != {fingerprint[:12]}); use a new run_dir or delete it"
+                diff = _differences(old, fingerprint) if isinstance(old, dict) else ["the fingerprint format (an older gsc-eval)"]
+                raise RunFolderError(
+                    f"run folder {self.run_dir} holds records of another run: {'; '.join(diff[:6])}"
+                    f"{' ...' if len(diff) > 6 else ''}; resume with the same command and files, or pass --run_dir <another folder>"
                 )
             resuming = has_records
+        elif has_records:
+            raise RunFolderError(
+                f"run folder {self.run_dir} holds records but no run.json, so they cannot be matched to this run; "
+                "pass --run_dir <another folder> or delete the folder"
+            )
         if clean:
             for tmp in self.dir.glob(".*.tmp"):
                 tmp.unlink(missing_ok=True)
-        atomic_write_text(meta, json.dumps({"fingerprint": fingerprint}, indent=2) + "\n")
+        atomic_write_text(meta, json.dumps({"fingerprint": fingerprint}, indent=2, sort_keys=True) + "\n")
         return resuming
 
     def chunk_path(self, scenario: str, index: int) -> Path:

@@ -39,7 +39,7 @@ from .metrics import (
     obstacle_clearance,
     path_metrics,
 )
-from .records import RecordStore, atomic_write_text, jsonable
+from .records import RecordStore, RunFolderError, RunLock, atomic_write_text, jsonable
 from .scenarios import EpisodeBatch, EpisodeSpec, Rollout, RunContext, Scenario
 from .summary import headline_table, markdown_summary, summary_json
 
@@ -59,7 +59,8 @@ class Evaluation:
         seeds: run seeds, for scenarios with random parts (jitter, dropout, operator noise).
         run_dir: the run folder (resolved config, records, summary, plots).
         data_root: folder holding ``eth_ucy/``; None = environment variable ``GSC_DATA_ROOT``.
-        chunk_size: episodes per batch (and per record file).
+        chunk_size: episodes per batch and per record file: the unit of work that processes
+            share round-robin and that a killed run loses at most (one per process).
         num_processes: worker processes (1 = this process).
         baseline: the CSC arbiter of the Table I view and of Δt (default: the first
             ``MixtureLinearBlendArbiter``, the paper's baseline).
@@ -83,7 +84,7 @@ class Evaluation:
         seeds: Sequence[int] = (0,),
         run_dir: str = "runs/eval",
         data_root: str | None = None,
-        chunk_size: int = 4096,
+        chunk_size: int = 256,
         num_processes: int = 1,
         baseline: str | None = None,
         gsc: str | None = None,
@@ -133,43 +134,87 @@ class Evaluation:
 
     # ------------------------------------------------------------------ public
     def run(self) -> dict[str, Any]:
-        """Run (or resume) everything; returns ``{"summary": markdown, "stats": [...], ...}``."""
-        t_start = time.perf_counter()
+        """Run (or resume) everything; returns ``{"summary": markdown, "tables": {...}, ...}``.
+
+        Under ``torchrun`` (``WORLD_SIZE > 1`` in the environment) every process runs this:
+        the episodes are sharded by global rank into the one shared run folder, and rank 0
+        locks the folder, checks the fingerprint, merges and summarises after a barrier (the
+        other ranks return an empty summary).
+
+        Raises:
+            RunFolderError: the folder is in use, or holds another run's records.
+        """
+        rank, world, dist = _distributed()
+        if dist is not None and not dist.is_initialized():
+            dist.init_process_group("gloo")
         run_dir = Path(self.run_dir)
-        run_dir.mkdir(parents=True, exist_ok=True)
+        if rank != 0:  # torchrun: rank 0 owns the folder; the others wait for its checks
+            assert dist is not None
+            ok = [None]
+            dist.broadcast_object_list(ok, src=0)
+            if ok[0] != "ok":
+                raise RunFolderError(str(ok[0]))
+            _work(self, rank, world)
+            dist.barrier()
+            dist.barrier()  # rank 0 has merged and summarised
+            return {"summary": "", "tables": {}, "records": [], "plots": [], "wall_seconds": float("nan"), "headline": ""}
+        with RunLock(run_dir):
+            return self._run_locked(run_dir, rank, world, dist)
+
+    def _run_locked(self, run_dir: Path, rank: int, world: int, dist: Any) -> dict[str, Any]:
+        t_start = time.perf_counter()
         store = RecordStore(run_dir)
-        resumed = store.prepare(self.fingerprint())
+        try:
+            resumed = store.prepare(self.fingerprint())
+        except RunFolderError as e:
+            if dist is not None:
+                dist.broadcast_object_list([str(e)], src=0)
+            raise
         if self.config:
             import yaml
 
             atomic_write_text(run_dir / "config.yaml", yaml.safe_dump(jsonable(self.config), sort_keys=False))
-        if self.num_processes == 1:
+        if dist is not None:
+            dist.broadcast_object_list(["ok"], src=0)
+            _work(self, rank, world)
+            dist.barrier()
+        elif self.num_processes == 1:
             _work(self, 0, 1)
         else:
             import torch.multiprocessing as mp
 
             mp.start_processes(_spawned, args=(self, self.num_processes), nprocs=self.num_processes, start_method="spawn")
-        path, records = store.merge()
-        tables = summary_json(records, gsc=self.gsc, csc=self.baseline, config=self.metrics)
-        wall = time.perf_counter() - t_start
-        notes = self._notes(records, wall, resumed)
-        md = markdown_summary(tables, gsc=self.gsc, csc=self.baseline, title=f"Evaluation summary ({run_dir.name})", notes=notes)
-        atomic_write_text(run_dir / "summary.md", md)
-        atomic_write_text(
-            run_dir / "summary.json",
-            json.dumps(jsonable({**tables, "wall_seconds": wall, "episodes_file": path.name, "notes": notes}), indent=1),
-        )
-        plots: list[str] = []
-        if self.plots:
-            from .plots import draw_all
+        try:
+            path, records = store.merge()
+            tables = summary_json(records, gsc=self.gsc, csc=self.baseline, config=self.metrics)
+            wall = time.perf_counter() - t_start
+            notes = self._notes(records, wall, resumed)
+            md = markdown_summary(tables, gsc=self.gsc, csc=self.baseline, title=f"Evaluation summary ({run_dir.name})", notes=notes)
+            atomic_write_text(run_dir / "summary.md", md)
+            atomic_write_text(
+                run_dir / "summary.json",
+                json.dumps(jsonable({**tables, "wall_seconds": wall, "episodes_file": path.name, "notes": notes}), indent=1),
+            )
+            plots: list[str] = []
+            if self.plots:
+                from .plots import draw_all
 
-            plots = draw_all(self, records, tables, run_dir / "plots")
+                plots = draw_all(self, records, tables, run_dir / "plots")
+        finally:
+            if dist is not None:
+                dist.barrier()
         headline = headline_table(tables["headline"], gsc=self.gsc, csc=self.baseline) if tables.get("headline") else ""
         return {"summary": md, "tables": tables, "records": records, "plots": plots, "wall_seconds": wall, "headline": headline}
 
-    def fingerprint(self) -> str:
-        """Fingerprint of what determines the records (not progress, processes, plots, threads)."""
-        from .records import config_fingerprint
+    def fingerprint(self) -> dict[str, Any]:
+        """What determines the records (not progress, processes, plots, threads), by part:
+
+        ``config`` (SHA-256 of the resolved config, or of the objects when built in Python),
+        ``files`` (SHA-256 of every file the config names: checkpoints), ``data`` (size and
+        mtime of every data file the scenarios read) and ``version`` (of gsc_torch).
+        """
+        from .. import __version__
+        from .records import config_fingerprint, file_digest
 
         cfg = {k: v for k, v in self.config.items() if k not in _NOT_SEMANTIC}
         if not cfg:  # built in Python, not from a config: describe the objects
@@ -178,7 +223,18 @@ class Evaluation:
                 "arbiters": {k: repr(a) for k, a in self.arbiters.items()},
                 "metrics": asdict(self.metrics), "seeds": self.seeds, "chunk_size": self.chunk_size, "dtype": str(self.dtype),
             }
-        return config_fingerprint(cfg)
+        files = {}
+        for value in _strings(cfg):
+            p = _existing_file(value)
+            if p is not None:
+                files[value] = file_digest(p)
+        self.setup()
+        data = {}
+        for s in self.scenarios:
+            for p in getattr(s, "data_files", lambda: [])():
+                st = Path(p).stat()
+                data[str(p)] = [st.st_size, int(st.st_mtime_ns)]
+        return {"config": config_fingerprint(cfg), "files": files, "data": data, "version": __version__}
 
     # ------------------------------------------------------------------ internals
     def setup(self) -> None:
@@ -310,6 +366,41 @@ class Evaluation:
         return notes
 
 
+def _distributed() -> tuple[int, int, Any]:
+    """``(rank, world size, torch.distributed or None)`` from a torchrun environment."""
+    import os
+
+    world = int(os.environ.get("WORLD_SIZE", "1") or 1)
+    if world <= 1:
+        return 0, 1, None
+    import torch.distributed as dist
+
+    return int(os.environ.get("RANK", "0")), world, dist
+
+
+def _strings(v: Any) -> list[str]:
+    if isinstance(v, str):
+        return [v]
+    if isinstance(v, dict):
+        return [s for x in v.values() for s in _strings(x)]
+    if isinstance(v, (list, tuple)):
+        return [s for x in v for s in _strings(x)]
+    return []
+
+
+def _existing_file(value: str) -> Path | None:
+    """The file a config string names (as the checkpoint loaders resolve it), else None."""
+    if "/" not in value and "." not in value:
+        return None
+    from .intent import resolve_path
+
+    try:
+        p = resolve_path(value)
+    except (OSError, ValueError):
+        return None
+    return p if p.is_file() else None
+
+
 _NOT_SEMANTIC = {"progress", "num_processes", "plots", "plot_examples", "threads", "timing_repeats", "run_dir", "config", "print_config"}
 
 
@@ -339,10 +430,11 @@ def _work(ev: Evaluation, rank: int, world: int) -> None:
     store = RecordStore(ev.run_dir)
     todo = [c for k, c in enumerate(ev.chunks()) if k % world == rank and not store.done(c[0].name, c[1])]
     bar = None
-    if ev.progress and rank == 0 and sum(len(c[2]) for c in todo) >= 100:  # long runs only
+    if ev.progress and sum(len(c[2]) for c in todo) >= 100:  # long runs only; one bar per process
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=sum(len(c[2]) for c in todo), unit="ep", desc=f"gsc-eval{'' if world == 1 else f' [rank 0/{world}]'}")
+        bar = tqdm(total=sum(len(c[2]) for c in todo), unit="ep", position=rank,
+                   desc=f"gsc-eval{'' if world == 1 else f' [rank {rank}/{world}]'}")
     for scenario, index, specs in todo:
         records = ev.run_chunk(scenario, specs)
         store.write_chunk(scenario.name, index, records)

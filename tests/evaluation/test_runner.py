@@ -86,7 +86,7 @@ def test_resume_refuses_another_config(tmp_path):
     _fork_eval(tmp_path / "run").run()
     ev = Evaluation([ObstacleForkScenario(jitter=0.5)], {"gsc": GSCArbiter()}, seeds=[0], run_dir=str(tmp_path / "run"),
                     plots=False, progress=False)
-    with pytest.raises(RuntimeError, match="another configuration"):
+    with pytest.raises(RuntimeError, match="another run: config changed"):
         ev.run()
 
 

@@ -291,6 +291,13 @@ class CrowdReplayScenario(Scenario):
                 kappa = fit_heading_concentration(train_tracks, centres, dt=self.dt, window=self.speed_window)
                 self.destinations[scene] = DestinationPrior(centres, counts, kappa, len(train_tracks))
 
+    def data_files(self) -> list[str]:
+        """The recordings this scenario reads (for the run's fingerprint)."""
+        from ...data import data_root, scene_files
+
+        root = data_root(self.context.data_root)
+        return [str(p) for scene in self.scenes for p in scene_files(scene, root)]
+
     def _key_info(self, wi: int) -> tuple[str, dict[str, Any]]:
         ti, i, a, _ = self._windows[wi]
         tab = self.tables[ti]

@@ -67,6 +67,16 @@ class ObstacleForkScenario(Scenario):
         for who, w in (("human_weights", human_weights), ("robot_weights", robot_weights)):
             if len(w) != 2 or min(w) < 0 or sum(w) <= 0:
                 raise ValueError(f"{who} must be [w_L, w_R], non-negative, not both zero; got {list(w)}")
+        if not isinstance(horizon, int) or horizon < 1:
+            raise ValueError(f"horizon must be an int >= 1, got {horizon!r}")
+        for k, v in (("human_sigma", human_sigma), ("robot_sigma", robot_sigma), ("distance", distance), ("dt", dt),
+                     ("length_scale", length_scale)):
+            if not (isinstance(v, (int, float)) and v > 0 and math.isfinite(v)):
+                raise ValueError(f"{k} must be a finite number > 0, got {v!r}")
+        for k, v in (("human_offset", human_offset), ("robot_offset", robot_offset), ("obstacle_radius", obstacle_radius),
+                     ("jitter", jitter)):
+            if not (isinstance(v, (int, float)) and v >= 0 and math.isfinite(v)):
+                raise ValueError(f"{k} must be a finite number >= 0, got {v!r}")
         self.human_weights, self.robot_weights = list(map(float, human_weights)), list(map(float, robot_weights))
         self.human_offset, self.robot_offset = human_offset, robot_offset
         self.human_sigma, self.robot_sigma = human_sigma, robot_sigma
