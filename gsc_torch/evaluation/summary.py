@@ -26,7 +26,7 @@ from typing import Any, Iterable, Sequence
 from .metrics import MetricConfig
 from .stats import PairedDifference, cluster_bootstrap, paired_difference
 
-__all__ = ["Row", "paired_rows", "radius_sweep", "arbiter_rows", "markdown_summary", "headline_table", "summary_json"]
+__all__ = ["goal_label", "Row", "paired_rows", "radius_sweep", "arbiter_rows", "markdown_summary", "headline_table", "summary_json"]
 
 Row = dict[str, Any]
 
@@ -101,6 +101,7 @@ def paired_rows(records: Sequence[dict[str, Any]], *, gsc: str, csc: str, config
         rows.append({
             "scenario": sc, "scene": scene, "subset": subset, "n": fail.n, "pedestrians": fail.clusters,
             "robot_goal": first.get("robot_goal"), "oracle": bool(first.get("oracle")), "crowd": first.get("crowd", "replay"),
+            "crowd_forecast": first.get("crowd_forecast"),
             "failure": fail.as_dict(),
             "excess_collision": _pd(eps, keys, csc, gsc, "excess_collision", config).as_dict(),
             "collision": _pd(eps, keys, csc, gsc, "collision", config).as_dict(),
@@ -212,6 +213,20 @@ def _m(x: float, digits: int = 2) -> str:
     return "–" if not math.isfinite(x) else f"{x:.{digits}f}"
 
 
+def goal_label(r: Row) -> str:
+    """What the robot was told, in words (``ORACLE`` where it saw anything recorded after t0)."""
+    if r.get("robot_goal") is None:
+        return "–"
+    out = str(r["robot_goal"])
+    if r.get("crowd_forecast") == "recorded":
+        out += ", recorded crowd future"
+    if r.get("oracle"):
+        out += " (ORACLE)"
+    if r.get("crowd") not in (None, "replay"):
+        out += f", {r['crowd']} crowd"
+    return out
+
+
 def headline_table(rows: Sequence[Row], *, gsc: str, csc: str) -> str:
     head = (
         f"| scenario | scene | subset | robot goal | episodes (pedestrians) | C_CSC % | C_GSC % | Δ C_CSC−C_GSC pts [95% CI] "
@@ -221,8 +236,7 @@ def headline_table(rows: Sequence[Row], *, gsc: str, csc: str) -> str:
     out = [head, "|" + "---|" * 15]
     for r in rows:
         f, x, z = r["failure"], r["excess_collision"], r["freeze"]
-        goal = "–" if r["robot_goal"] is None else f"{r['robot_goal']}{' (ORACLE)' if r['oracle'] else ''}"
-        goal += "" if r["crowd"] in (None, "replay") else f", {r['crowd']} crowd"
+        goal = goal_label(r)
         out.append(
             f"| {r['scenario']} | {r['scene']} | {r['subset']} | {goal} | {r['n']} ({r['pedestrians']}) | {_p(f['mean_a'])} | {_p(f['mean_b'])} "
             f"| {_pts(f)} | {_pval(f)} | {_p(x['mean_a'])} / {_p(x['mean_b'])} | {_p(z['mean_a'])} / {_p(z['mean_b'])} "

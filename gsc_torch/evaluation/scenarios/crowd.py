@@ -305,7 +305,8 @@ class CrowdReplayScenario(Scenario):
         scene_file = tab.name  # e.g. "univ/students003"
         return f"{self.name}|{scene_file}|{agent}|{t0:.2f}", {
             "scenario": self.name, "scene": tab.scene, "recording": scene_file, "agent": agent, "t0": round(t0, 4),
-            "cluster": f"{scene_file}/{agent}", "robot_goal": self.robot_goal, "oracle": self.oracle,
+            "cluster": f"{scene_file}/{agent}", "robot_goal": self.robot_goal, "crowd_forecast": self.crowd_forecast,
+            "oracle": self.oracle,
         }
 
     def episodes(self) -> list[EpisodeSpec]:
