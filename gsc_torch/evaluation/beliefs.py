@@ -168,8 +168,8 @@ def fit_heading_concentration(
     best, best_ll = 0.0, -math.inf
     for kappa in grid:
         lw = destination_log_weights(P, V, centres, kappa, reached=reached)
-        ll = lw.gather(1, y[:, None]).squeeze(1)
-        ll = ll[torch.isfinite(ll)].sum().item()  # a label already reached carries no information
+        per = lw.gather(1, y[:, None]).squeeze(1)
+        ll = float(per[torch.isfinite(per)].sum())  # a label already reached carries no information
         if ll > best_ll + 1e-9:
             best, best_ll = float(kappa), ll
     return best
@@ -207,4 +207,5 @@ class LeaveOneSceneOutHumanModel(torch.nn.Module):
     def predict(self, obs: torch.Tensor, horizon: int = 12, scene: str | None = None) -> Any:
         if scene is None or scene not in self.models:
             raise ValueError(f"LeaveOneSceneOutHumanModel: no model for scene {scene!r}; it has {sorted(self.models)}")
-        return self.models[scene].predict(obs, horizon=horizon)
+        model: Any = self.models[scene]
+        return model.predict(obs, horizon=horizon)

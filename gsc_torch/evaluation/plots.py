@@ -206,7 +206,7 @@ def plot_parameter_sweep(xs: Sequence[float], diffs: Sequence[dict], xlabel: str
 
 def _sweeps(ev: "Evaluation", records: Sequence[dict[str, Any]], out: Path) -> list[str]:
     """Agreement-level and goal-noise sweeps, where the run holds several values."""
-    files = []
+    files: list[str] = []
     cfg: MetricConfig = ev.metrics
     csc = ev.baseline
     if csc is None:
@@ -224,7 +224,7 @@ def _sweeps(ev: "Evaluation", records: Sequence[dict[str, Any]], out: Path) -> l
         if len(xs) >= 2:
             plot_parameter_sweep(xs, ds, "GSC agreement level", f"{first_scen}: agreement level sweep", out / "sweep_agreement.png", log=True)
             files.append("sweep_agreement.png")
-    noisy = [(s.name, float(s.goal_noise)) for s in ev.scenarios if getattr(s, "robot_goal", None) == "destination_known"]
+    noisy = [(s.name, float(getattr(s, "goal_noise", 0.0))) for s in ev.scenarios if getattr(s, "robot_goal", None) == "destination_known"]
     if ev.gsc and len({v for _, v in noisy}) >= 2:
         xs, ds = [], []
         for name, level in noisy:
@@ -248,8 +248,7 @@ def draw_all(ev: "Evaluation", records: Sequence[dict[str, Any]], tables: dict[s
         if plot_radius_sweep(tables, scenario.name, out / f"sweep_radius_{scenario.name}.png"):
             files.append(f"sweep_radius_{scenario.name}.png")
         keys = pick_examples(records, scenario.name, ev.gsc, ev.baseline, ev.plot_examples)
-        ev.setup()
-        specs = {s.key: s for s in ev._episodes[scenario.name]}
+        specs = {s.key: s for s in ev.episodes(scenario.name)}
         for i, key in enumerate(keys):
             batch = scenario.build([specs[key]])
             rollouts = {name: scenario.rollout(batch, arb) for name, arb in ev.arbiters.items()}

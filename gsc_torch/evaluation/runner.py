@@ -116,11 +116,12 @@ class Evaluation:
         self.metrics = metrics if metrics is not None else MetricConfig()
         self.seeds, self.run_dir, self.data_root = [int(s) for s in seeds], str(run_dir), data_root
         self.chunk_size, self.num_processes = chunk_size, num_processes
-        self.baseline = baseline if baseline is not None else _first(arbiters, MixtureLinearBlendArbiter)
-        self.gsc = gsc if gsc is not None else _first(arbiters, GSCArbiter)
-        for what, n in (("baseline", self.baseline), ("gsc", self.gsc)):
-            if n is not None and n not in arbiters:
-                raise ValueError(f"{what}: {n!r} is not one of the arbiters {list(arbiters)}")
+        self.baseline: str | None = baseline if baseline is not None else _first(arbiters, MixtureLinearBlendArbiter)
+        self.gsc: str | None = gsc if gsc is not None else _first(arbiters, GSCArbiter)
+        named: list[tuple[str, str | None]] = [("baseline", self.baseline), ("gsc", self.gsc)]
+        for what, choice in named:
+            if choice is not None and choice not in arbiters:
+                raise ValueError(f"{what}: {choice!r} is not one of the arbiters {list(arbiters)}")
         self.human_reference = human_reference
         self.dtype = {"float64": torch.float64, "float32": torch.float32}[dtype]
         if timing_repeats < 1:
@@ -203,7 +204,7 @@ class Evaluation:
         finally:
             if dist is not None:
                 dist.barrier()
-        headline = headline_table(tables["headline"], gsc=self.gsc, csc=self.baseline) if tables.get("headline") else ""
+        headline = headline_table(tables["headline"], gsc=self.gsc or "", csc=self.baseline or "") if tables.get("headline") else ""
         return {"summary": md, "tables": tables, "records": records, "plots": plots, "wall_seconds": wall, "headline": headline}
 
     def fingerprint(self) -> dict[str, Any]:
@@ -248,11 +249,17 @@ class Evaluation:
             s.setup(ctx)
         self._episodes = {s.name: s.episodes() for s in self.scenarios}
 
+    def episodes(self, scenario: str) -> list[EpisodeSpec]:
+        """The episodes of one scenario (sets the run up first)."""
+        self.setup()
+        assert self._episodes is not None
+        return self._episodes[scenario]
+
     def chunks(self) -> list[tuple[Scenario, int, list[EpisodeSpec]]]:
         C = self.chunk_size
         out = []
         for s in self.scenarios:
-            eps = self._episodes[s.name]
+            eps = self.episodes(s.name)
             out += [(s, i, eps[i * C : (i + 1) * C]) for i in range(math.ceil(len(eps) / C))]
         return out
 
@@ -355,9 +362,10 @@ class Evaluation:
             goal = getattr(s, "robot_goal", None)
             if goal is not None:
                 oracle = getattr(s, "oracle", False)
+                noise, forecast = getattr(s, "goal_noise", 0.0), getattr(s, "crowd_forecast", None)
                 notes.append(
-                    f"scenario `{s.name}`: robot goal `{goal}`" + (f" (goal noise {s.goal_noise} m)" if getattr(s, "goal_noise", 0) else "")
-                    + f", crowd forecast `{s.crowd_forecast}`" + (f", crowd `{s.crowd}`" if hasattr(s, "crowd") else "")
+                    f"scenario `{s.name}`: robot goal `{goal}`" + (f" (goal noise {noise} m)" if noise else "")
+                    + f", crowd forecast `{forecast}`" + (f", crowd `{getattr(s, 'crowd')}`" if hasattr(s, "crowd") else "")
                     + (" — ORACLE: the robot is told something recorded after t0 (ablation only)" if oracle else
                        " — no belief sees any position recorded after t0")
                 )

@@ -140,15 +140,15 @@ def radius_sweep(records: Sequence[dict[str, Any]], *, gsc: str, csc: str, confi
     path stays at least ``r`` from everyone.
     """
     eps = _by_episode(records)
-    kw = dict(num_samples=config.bootstrap_samples, confidence=config.confidence, seed=config.bootstrap_seed)
+    kw: dict[str, Any] = dict(num_samples=config.bootstrap_samples, confidence=config.confidence, seed=config.bootstrap_seed)
     rows = []
     for sc, scene, keys in _scenario_level(records):
         keys = [k for k in keys if gsc in eps[k] and csc in eps[k]]
         if not keys:
             continue
         cl = _clusters(eps, keys)
-        hd = [next(iter(eps[k].values())).get("human_min_person_distance") for k in keys]
-        hd = [math.inf if v is None else float(v) for v in hd]
+        raw = [next(iter(eps[k].values())).get("human_min_person_distance") for k in keys]
+        hd = [math.inf if v is None else float(v) for v in raw]
         d_csc = [math.inf if math.isnan(v) else v for v in _vals(eps, keys, csc, "min_person_distance")]
         d_gsc = [math.inf if math.isnan(v) else v for v in _vals(eps, keys, gsc, "min_person_distance")]
         for r in config.collision_radii:
@@ -168,7 +168,7 @@ def arbiter_rows(records: Sequence[dict[str, Any]], *, csc: str | None, config: 
     """Every arbiter, per scenario pooled over its scenes (all episodes), against the baseline."""
     eps = _by_episode(records)
     arbs = list(dict.fromkeys(r["arbiter"] for r in records))
-    kw = dict(num_samples=config.bootstrap_samples, confidence=config.confidence, seed=config.bootstrap_seed)
+    kw: dict[str, Any] = dict(num_samples=config.bootstrap_samples, confidence=config.confidence, seed=config.bootstrap_seed)
     rows = []
     for sc, scene, keys in _scenario_level(records):
         for a in arbs:

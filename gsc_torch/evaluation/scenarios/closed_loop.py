@@ -170,7 +170,7 @@ class ClosedLoopScenario(CrowdReplayScenario):
             raise ValueError(f"crowd must be 'replay' or 'social_force', got {crowd!r}")
         if crowd == "social_force" and self.crowd_forecast == "recorded":
             raise ValueError("crowd_forecast 'recorded' has no meaning with a simulated crowd")
-        sf = dict(social_force or {})
+        sf: dict[str, Any] = dict(social_force or {})
         unknown = set(sf) - {"tau", "oversampling", "v0", "sigma", "default_speed"}
         if unknown:
             raise ValueError(f"social_force: unknown keys {sorted(unknown)}")
@@ -235,7 +235,8 @@ class ClosedLoopScenario(CrowdReplayScenario):
     def _crowd_sim(self, batch: EpisodeBatch) -> SocialForceCrowd:
         people = batch.extra["people_all"]
         v0 = (batch.extra["ego"][:, self.obs_len - 1] - batch.extra["ego"][:, self.obs_len - 2]) / self.dt
-        return SocialForceCrowd(people[:, :2], batch.extra["people_dest"], batch.start, v0, dt=self.dt, **self.social_force)
+        kw: dict[str, Any] = dict(self.social_force)
+        return SocialForceCrowd(people[:, :2], batch.extra["people_dest"], batch.start, v0, dt=self.dt, **kw)
 
     def reference_rollout(self, batch: EpisodeBatch) -> Rollout:
         """The human's reference: the recorded path (replay), or the operator driving alone (social force)."""
@@ -251,15 +252,16 @@ class ClosedLoopScenario(CrowdReplayScenario):
         S, T, L = self.steps, self.horizon, self.obs_len
         route, speed, people = batch.extra["route"], batch.extra["speed"], batch.extra["people_all"]
         dtype = batch.start.dtype
+        assert batch.observed is not None
         cmds = batch.observed.clone()  # the operator's inputs so far (the recorded past)
         p = batch.start.clone()
         path = [p]
         hist_ego = batch.extra["ego"][:, :L]
         sim = self._crowd_sim(batch) if self.crowd == "social_force" else None
-        crowd_hist = [people[:, 0], people[:, 1]] if sim is None else [people[:, 0], people[:, 1]]
-        sim_people = [people[:, 1].clone()] if sim is not None else None
+        crowd_hist = [people[:, 0], people[:, 1]]
+        sim_people: list[torch.Tensor] = []
         if sim is not None:  # people not simulated (absent at t0) are absent throughout
-            sim_people[0] = torch.where(sim.present[..., None], sim_people[0], torch.full_like(sim_people[0], float("nan")))
+            sim_people.append(torch.where(sim.present[..., None], people[:, 1], torch.full_like(people[:, 1], float("nan"))))
         stop_any = torch.zeros(len(batch), dtype=torch.bool)
         seconds, first, pruned = 0.0, None, torch.zeros(len(batch), dtype=dtype)
         human, robot = batch.human, batch.robot
@@ -299,7 +301,7 @@ class ClosedLoopScenario(CrowdReplayScenario):
                 crowd_hist.append(people[:, k + 2])
             p = p_next
             path.append(p)
-        crowd = torch.stack(sim_people, 1) if sim_people is not None else None
+        crowd = torch.stack(sim_people, 1) if sim_people else None
         if arbiter is None:
             return Rollout(torch.stack(path, 1), stop_any, float("nan"), 0, None, None, people=crowd)
         return Rollout(torch.stack(path, 1), stop_any, seconds, S, first, pruned / S, people=crowd)

@@ -505,10 +505,11 @@ class CrowdReplayScenario(Scenario):
         for i, sc in enumerate(scenes):
             groups.setdefault(sc if per_scene or (goals and sc in goals) else None, []).append(i)
         parts, order = [], []
+        model: Any = self.human_model
         with torch.no_grad():
             for sc, idx in groups.items():
                 kw = {} if sc is None else {"scene": sc}
-                out = self.human_model.predict(obs[idx], horizon=self.horizon, **kw)
+                out = model.predict(obs[idx], horizon=self.horizon, **kw)
                 parts.append(self._check(out, "human_model", obs.dtype))
                 order += idx
         if len(parts) == 1:
