@@ -7,13 +7,16 @@ evaluation can swap them by configuration.
 
 from __future__ import annotations
 
+import os
 from typing import Literal, NamedTuple, Optional
 
 import torch
+import torch.utils._pytree as pytree
 from torch import nn
 
+from .errors import IncompatibleMixturesError
 from .mixture import GaussianMixture
-from .modes import find_modes
+from .modes import _mode_search
 from .product import Coefficient, _blend, _pairwise
 
 __all__ = ["Arbiter", "ArbitrationResult", "GSCArbiter", "chi2_survival", "resolve_hold"]
@@ -43,6 +46,11 @@ class ArbitrationResult(NamedTuple):
     pairs: torch.Tensor
     log_evidence: Optional[torch.Tensor] = None
     agreement: Optional[torch.Tensor] = None
+
+
+# A registered pytree node with a serialised name: results pass out of torch.export programs,
+# torch.export.save and AOTInductor packages (load gsc_torch before loading a package).
+pytree._register_namedtuple(ArbitrationResult, serialized_type_name="gsc_torch.ArbitrationResult")
 
 
 def chi2_survival(x: torch.Tensor, dof: int) -> torch.Tensor:
@@ -102,6 +110,18 @@ class GSCArbiter(Arbiter):
         >>> out = GSCArbiter()(human, robot)
         >>> out.command.tolist(), bool(out.stop)
         ([-1.0, 1.0], False)
+
+    Deployment: the forward pass has no data-dependent Python control flow under tracing (the
+    mode search becomes a fixed-structure ``while_loop`` with a convergence mask), so
+    ``torch.compile(GSCArbiter(), fullgraph=True)`` and ``torch.export.export(GSCArbiter(),
+    (human, robot, hold))`` work for every option and give the eager result; the
+    :class:`ArbitrationResult` and its :class:`GaussianMixture` pass out of the program (both are
+    registered pytrees with serialised names). :meth:`export_package` builds an AOTInductor
+    ``.pt2`` package in one call; load it with ``torch._inductor.aoti_load_package(path)`` after
+    ``import gsc_torch`` (Python), or with ``torch::inductor::AOTIModelPackageLoader`` (C++ /
+    libtorch, flat tensors in the order of :meth:`export_package`'s docstring). Traced programs are
+    for inference and skip the eager diagnostics (jitter, named errors): validate inputs first.
+    Chunking is off under tracing; export with the batch size you will run.
     """
 
     def __init__(
@@ -141,12 +161,33 @@ class GSCArbiter(Arbiter):
         Args:
             hold: ``(... x D)`` (broadcastable) command used where ``stop``; zeros if None.
         """
-        batch = torch.broadcast_shapes(human.batch_shape, robot.batch_shape)
-        n = batch.numel()
+        batch = _broadcast_batch(human, robot)
+        if torch.compiler.is_compiling():
+            return self._forward(human, robot, hold)
         chunk = self.chunk_size or max(1, self.chunk_bytes // _pair_bytes(human, robot))
-        if n <= chunk or torch.compiler.is_compiling():
+        if batch.numel() <= chunk:
             return self._forward(human, robot, hold)
         return _chunked(self._forward, human, robot, hold, batch, chunk)
+
+    def export_package(
+        self, path: str | os.PathLike[str], human: GaussianMixture, robot: GaussianMixture, hold: torch.Tensor
+    ) -> str:
+        """Export this arbiter for the example inputs and build an AOTInductor package at ``path``.
+
+        The package runs ``forward(human, robot, hold)`` for inputs of the same shapes and dtype.
+        In Python: ``torch._inductor.aoti_load_package(path)(human, robot, hold)`` returns an
+        :class:`ArbitrationResult` (``import gsc_torch`` first). From C++ the loader takes the
+        flat inputs ``[h.logits, h.loc, h.block_covariance, h.block_scale_tril, r.logits, r.loc,
+        r.block_covariance, r.block_scale_tril, hold]`` and returns the flat outputs ``[command,
+        joint.logits, joint.loc, joint.block_covariance, joint.block_scale_tril, stop,
+        pruned_mass, pairs, log_evidence, agreement]``.
+
+        Returns:
+            The package path.
+        """
+        with torch.no_grad():
+            program = torch.export.export(self, (human, robot, hold))
+            return str(torch._inductor.aoti_compile_and_package(program, package_path=os.fspath(path)))
 
     def _forward(
         self, human: GaussianMixture, robot: GaussianMixture, hold: torch.Tensor | None
@@ -154,12 +195,11 @@ class GSCArbiter(Arbiter):
         pw = _pairwise(human, robot, self.coefficient)
         human, robot = pw.human, pw.robot
         Kh, Kr = pw.log_coefficient.shape[-2:]
-        batch = pw.log_coefficient.shape[:-2]
         D = human.event_size
         K = Kh * Kr
-        log_coef = pw.log_coefficient.reshape(*batch, K)
-        active_h = (human.logits > float("-inf")).sum(-1)
-        active_r = (robot.logits > float("-inf")).sum(-1)
+        log_coef = pw.log_coefficient.flatten(-2)
+        active_h = torch.isfinite(human.logits).sum(-1)
+        active_r = torch.isfinite(robot.logits).sum(-1)
         if self.k is None:
             k = min(Kh, Kr)
             n_keep = torch.minimum(active_h, active_r)
@@ -167,35 +207,51 @@ class GSCArbiter(Arbiter):
             k = min(self.k, K)
             n_keep = torch.clamp(active_h * active_r, max=k)
         top, idx = torch.topk(log_coef, k, dim=-1)
-        slot = torch.arange(k, device=idx.device)
-        used = slot < n_keep.unsqueeze(-1)
+        used = torch.arange(k, device=idx.device) < n_keep.unsqueeze(-1)
         top = top.masked_fill(~used, float("-inf"))
-        loc, cov = _blend(pw, idx)  # only the kept pairs pay for their covariance
-        joint = GaussianMixture._raw(top, loc, cov, None)
-        pairs = torch.stack([idx // Kr, idx % Kr], dim=-1)
-        pairs = pairs.masked_fill(~used.unsqueeze(-1), -1)
+        shift, cov, mu_r = _blend(pw, idx)  # only the kept pairs pay for their solves and covariances
+        pairs = torch.stack([idx // Kr, idx % Kr], dim=-1).masked_fill(~used.unsqueeze(-1), -1)
 
         lse = torch.logsumexp(log_coef, dim=-1)
         if self.coefficient == "normalized":
             log_evidence = lse
         else:
-            log_evidence = torch.logsumexp(pw.log_normalized.reshape(*batch, K), dim=-1)
+            log_evidence = torch.logsumexp(pw.log_normalized.flatten(-2), dim=-1)
         pruned = (-torch.expm1(torch.logsumexp(top, dim=-1) - lse)).clamp_min(0.0) + 0.0
 
-        with torch.no_grad():
-            p = chi2_survival(pw.mahalanobis.reshape(*batch, K), D)
-            agreement = p.masked_fill(log_coef == float("-inf"), 0.0).amax(-1)  # padded pairs never agree
-            stop = agreement < self.agreement_level
+        # a decision, not differentiated (detach, not no_grad: no grad-mode region in exported graphs);
+        # padded pairs never agree: their distance counts as infinite
+        maha = pw.mahalanobis.detach().flatten(-2).masked_fill(log_coef == float("-inf"), float("inf"))
+        agreement = chi2_survival(maha.amin(-1), D)
+        stop = agreement < self.agreement_level
 
+        loc = (mu_r + shift).flatten(-2)
         if self.argmax == "coefficient":
+            joint = GaussianMixture._raw(top, loc, cov, None)
             command = loc[..., 0, :]
         else:
-            res = find_modes(joint, max_iter=self.max_iter, tol=self.tol)
-            score = res.log_prob.masked_fill(~used, float("-inf"))
-            best = score.argmax(-1)
-            command = res.modes.gather(-2, best[..., None, None].expand(*best.shape, 1, D)).squeeze(-2)
+            # the mode search runs relative to the top pair's robot mean: exact in float32 anywhere
+            origin = mu_r[..., :1, :, :]
+            local = GaussianMixture._raw(top, ((mu_r - origin) + shift).flatten(-2), cov, None)
+            modes, log_prob, _, _ = _mode_search(local, None, max_iter=self.max_iter, tol=self.tol)
+            best = log_prob.masked_fill(~used, float("-inf")).argmax(-1)
+            command = modes.gather(-2, best[..., None, None].expand(*best.shape, 1, D)).squeeze(-2)
+            command = command + origin.flatten(-3)
+            joint = GaussianMixture._raw(top, loc, cov, local._tril)
         command = torch.where(stop.unsqueeze(-1), resolve_hold(hold, command), command)
         return ArbitrationResult(command, joint, stop, pruned, pairs, log_evidence, agreement)
+
+
+def _broadcast_batch(human: GaussianMixture, robot: GaussianMixture) -> torch.Size:
+    hb, rb = human.batch_shape, robot.batch_shape
+    if hb == rb:
+        return hb
+    try:
+        return torch.broadcast_shapes(hb, rb)
+    except RuntimeError:
+        raise IncompatibleMixturesError(
+            f"batch shapes {tuple(hb)} (human) and {tuple(rb)} (robot) do not broadcast"
+        ) from None
 
 
 def _pair_bytes(human: GaussianMixture, robot: GaussianMixture) -> int:

@@ -17,7 +17,15 @@ import torch
 from ._validation import describe, first_index
 from .errors import NotPSDError, NumericalWarning
 
-__all__ = ["psd_safe_cholesky", "cholesky_solve", "default_jitter", "block_mahalanobis", "block_half_log_det"]
+__all__ = [
+    "psd_safe_cholesky",
+    "cholesky_solve",
+    "solve_lower",
+    "solve_lower_t",
+    "default_jitter",
+    "block_mahalanobis",
+    "block_half_log_det",
+]
 
 
 def default_jitter(dtype: torch.dtype) -> float:
@@ -88,16 +96,34 @@ def _cholesky_2x2(matrix: torch.Tensor) -> torch.Tensor | None:
     """Closed-form factor of ``(... x 2 x 2)`` SPD matrices (elementwise: LAPACK's per-matrix call
     overhead dominates at this size); ``None`` if any matrix is not PD, so the caller falls back to
     the jittered path with its diagnostics."""
+    a, b1, b2, c = matrix.flatten(-2).unbind(-1)
     # the off-diagonal as the mean of both triangles: gradients come out symmetric, as LAPACK's do
-    a, b, c = matrix[..., 0, 0], 0.5 * (matrix[..., 1, 0] + matrix[..., 0, 1]), matrix[..., 1, 1]
-    l11 = a.clamp_min(0).sqrt()
-    l21 = b / l11
+    l11 = a.sqrt()  # NaN where a < 0, then r is NaN and the check below fails
+    l21 = 0.5 * (b1 + b2) / l11
     r = c - l21 * l21
-    if not bool(((a > 0) & (r > 0)).all()):
+    if not bool((r > 0).all()):
         return None
-    l22 = r.sqrt()
-    zero = torch.zeros_like(a)
-    return torch.stack([torch.stack([l11, zero], -1), torch.stack([l21, l22], -1)], -2)
+    return torch.stack([l11, torch.zeros_like(l11), l21, r.sqrt()], -1).unflatten(-1, (2, 2))
+
+
+def solve_lower(scale_tril: torch.Tensor, rhs: torch.Tensor) -> torch.Tensor:
+    """``L^{-1} rhs`` for ``scale_tril (... x n x n)`` and a vector ``rhs (... x n)`` (broadcast)."""
+    if scale_tril.shape[-1] == 2:
+        l11, _, l21, l22 = scale_tril.flatten(-2).unbind(-1)
+        r1, r2 = rhs.unbind(-1)
+        z1 = r1 / l11
+        return torch.stack([z1, (r2 - l21 * z1) / l22], -1)
+    return torch.linalg.solve_triangular(scale_tril, rhs.unsqueeze(-1), upper=False).squeeze(-1)
+
+
+def solve_lower_t(scale_tril: torch.Tensor, rhs: torch.Tensor) -> torch.Tensor:
+    """``L^{-T} rhs`` for ``scale_tril (... x n x n)`` and a vector ``rhs (... x n)`` (broadcast)."""
+    if scale_tril.shape[-1] == 2:
+        l11, _, l21, l22 = scale_tril.flatten(-2).unbind(-1)
+        r1, r2 = rhs.unbind(-1)
+        x2 = r2 / l22
+        return torch.stack([(r1 - l21 * x2) / l11, x2], -1)
+    return torch.linalg.solve_triangular(scale_tril.transpose(-1, -2), rhs.unsqueeze(-1), upper=True).squeeze(-1)
 
 
 def cholesky_solve(rhs: torch.Tensor, scale_tril: torch.Tensor) -> torch.Tensor:
@@ -107,12 +133,11 @@ def cholesky_solve(rhs: torch.Tensor, scale_tril: torch.Tensor) -> torch.Tensor:
     """
     if scale_tril.shape[-1] != 2:
         return torch.cholesky_solve(rhs, scale_tril)
-    l11, l21, l22 = scale_tril[..., 0, 0, None], scale_tril[..., 1, 0, None], scale_tril[..., 1, 1, None]
-    y1 = rhs[..., 0, :] / l11
-    y2 = (rhs[..., 1, :] - l21 * y1) / l22
-    x2 = y2 / l22
-    x1 = (y1 - l21 * x2) / l11
-    return torch.stack([x1, x2], -2)
+    l11, _, l21, l22 = (t.unsqueeze(-1) for t in scale_tril.flatten(-2).unbind(-1))
+    r1, r2 = rhs.unbind(-2)
+    y1 = r1 / l11
+    x2 = (r2 - l21 * y1) / (l22 * l22)
+    return torch.stack([(y1 - l21 * x2) / l11, x2], -2)
 
 
 def block_mahalanobis(diff: torch.Tensor, scale_tril: torch.Tensor) -> torch.Tensor:
@@ -125,12 +150,16 @@ def block_mahalanobis(diff: torch.Tensor, scale_tril: torch.Tensor) -> torch.Ten
     Returns:
         ``(...)`` sum over blocks of ``diff_c^T (L_c L_c^T)^{-1} diff_c``.
     """
-    z = torch.linalg.solve_triangular(scale_tril, diff.unsqueeze(-1), upper=False).squeeze(-1)
-    return z.pow(2).sum((-1, -2))
+    return solve_lower(scale_tril, diff).pow(2).sum((-1, -2))
 
 
 def block_half_log_det(scale_tril: torch.Tensor) -> torch.Tensor:
     """``(... x C x n x n) -> (...)``: half the log-determinant of the block-diagonal covariance."""
+    n = scale_tril.shape[-1]
+    if n == 1:
+        return scale_tril[..., 0, 0].log().sum(-1)
+    if n == 2:  # log(l11 l22): elementwise, 7x cheaper than a strided diagonal reduction
+        return (scale_tril[..., 0, 0] * scale_tril[..., 1, 1]).log().sum(-1)
     return scale_tril.diagonal(dim1=-2, dim2=-1).log().sum((-1, -2))
 
 

@@ -439,6 +439,8 @@ def _flatten_with_keys(gm: GaussianMixture) -> tuple[list[tuple[Any, torch.Tenso
 
 
 # A registered pytree node: mixtures pass through torch.compile / torch.export as arguments and results.
+# Allow-listed for weights-only loading: torch.export.load reads a program's example inputs that way.
+torch.serialization.add_safe_globals([GaussianMixture])
 pytree.register_pytree_node(
     GaussianMixture,
     _flatten,

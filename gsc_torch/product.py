@@ -25,7 +25,9 @@ Two coefficient rules are offered:
 All arithmetic is in log space, block by block (independent x/y channels are never densified),
 through Cholesky factors of :math:`S_{ij} = \Sigma^h_i + \Sigma^R_j`: with :math:`\Delta = \mu^h_i - \mu^R_j`,
 :math:`\mu_{ij} = \mu^R_j + \Sigma^R_j S^{-1}\Delta` and :math:`\Sigma_{ij} = \Sigma^h_i S^{-1} \Sigma^R_j`
-(no matrix is inverted).
+(no matrix is inverted). Means enter only through :math:`\Delta` and the final
+:math:`\mu^R_j + \dots`, so the joint is exact in float32 however far the problem lies from the
+origin (the blended means carry the input's own rounding, nothing more).
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ from typing import Literal, NamedTuple
 import torch
 
 from .errors import IncompatibleMixturesError
-from .linalg import LOG_2PI, block_half_log_det, cholesky_solve, psd_safe_cholesky
+from .linalg import LOG_2PI, block_half_log_det, cholesky_solve, psd_safe_cholesky, solve_lower, solve_lower_t
 from .mixture import GaussianMixture
 
 __all__ = ["delta_product", "DeltaProductTerms", "delta_product_terms", "Coefficient"]
@@ -96,11 +98,15 @@ class _Pairwise(NamedTuple):
     log_normalized: torch.Tensor  # ... Kh Kr
     mahalanobis: torch.Tensor  # ... Kh Kr
     factor: torch.Tensor  # ... Kh Kr C n n, Cholesky of S = Σ_h + Σ_r
-    s_inv_diff: torch.Tensor  # ... Kh Kr C n 1, S^{-1} (μ_h - μ_r)
+    whitened: torch.Tensor  # ... Kh Kr C n, L^{-1} (μ_h - μ_r)
 
 
 def _pairwise(human: GaussianMixture, robot: GaussianMixture, coefficient: Coefficient) -> _Pairwise:
-    """Coefficients of every pair (the cheap, O(K_h K_r) part every arbiter needs)."""
+    """Coefficients of every pair (the cheap, O(K_h K_r) part every arbiter needs).
+
+    Only differences of means enter (``Δ = μ_h - μ_r``), so the coefficients are translation
+    invariant by construction, in float32 as in float64.
+    """
     if coefficient not in ("normalized", "paper"):
         raise ValueError(f"coefficient must be 'normalized' or 'paper', got {coefficient!r}")
     human, robot = _align(human, robot)
@@ -108,38 +114,45 @@ def _pairwise(human: GaussianMixture, robot: GaussianMixture, coefficient: Coeff
     S = human.block_covariance.unsqueeze(-4) + robot.block_covariance.unsqueeze(-5)  # ... Kh Kr C n n
     L = psd_safe_cholesky(S, name="human + robot covariance", batch_ndim=len(human.batch_shape))
     diff = human.loc_blocks.unsqueeze(-3) - robot.loc_blocks.unsqueeze(-4)  # ... Kh Kr C n
-    s_inv_diff = cholesky_solve(diff.unsqueeze(-1), L)
-    maha = (diff.unsqueeze(-1) * s_inv_diff).sum((-1, -2, -3))
+    z = solve_lower(L, diff)
+    maha = z.pow(2).sum((-1, -2))
     log_w = human.log_weights.unsqueeze(-1) + robot.log_weights.unsqueeze(-2)
-    log_norm = log_w - 0.5 * (maha + D * LOG_2PI) - block_half_log_det(L)
-    log_coef = log_norm if coefficient == "normalized" else log_w - 0.5 * maha
-    return _Pairwise(human, robot, log_coef, log_norm, maha, L, s_inv_diff)
+    log_pz = -0.5 * maha  # log Z^{-1}
+    log_norm = log_w + (log_pz - (block_half_log_det(L) + 0.5 * D * LOG_2PI))
+    log_coef = log_norm if coefficient == "normalized" else log_w + log_pz
+    return _Pairwise(human, robot, log_coef, log_norm, maha, L, z)
 
 
-def _blend(pw: _Pairwise, index: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-    """Blended means ``(... x k x D)`` and covariance blocks ``(... x k x C x n x n)``.
+def _blend(pw: _Pairwise, index: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Blended means ``(... x k x D)``, covariance blocks ``(... x k x C x n x n)`` and, for the
+    caller that wants to work in a local frame, the robot means ``(... x k x C x n)`` they start from.
 
     ``index (... x k)`` selects flat (human-major) pairs; ``None`` computes all ``K_h K_r``.
-    Only the selected pairs pay for the O(n^3) covariance product.
+    Only the selected pairs are gathered and pay for their solves and O(n^3) covariance products.
     """
     h, r = pw.human, pw.robot
     Kh, Kr = h.num_components, r.num_components
     C, D = h.num_blocks, h.event_size
     n = D // C
     batch = pw.factor.shape[:-5]
-    L = pw.factor.reshape(*batch, Kh * Kr, C, n, n)
-    sid = pw.s_inv_diff.reshape(*batch, Kh * Kr, C, n, 1)
-    cov_h = h.block_covariance.unsqueeze(-4).expand(*batch, Kh, Kr, C, n, n).reshape(*batch, Kh * Kr, C, n, n)
-    cov_r = r.block_covariance.unsqueeze(-5).expand(*batch, Kh, Kr, C, n, n).reshape(*batch, Kh * Kr, C, n, n)
-    mu_r = r.loc_blocks.unsqueeze(-4).expand(*batch, Kh, Kr, C, n).reshape(*batch, Kh * Kr, C, n)
-    if index is not None:
+    L = pw.factor.flatten(-5, -4)  # ... Kh*Kr C n n (a view: factor is contiguous)
+    z = pw.whitened.flatten(-4, -3)
+    cov_h, cov_r, mu_r = h.block_covariance, r.block_covariance, r.loc_blocks
+    if index is None:
+        cov_h = cov_h.unsqueeze(-4).expand(*batch, Kh, Kr, C, n, n).flatten(-5, -4)
+        cov_r = cov_r.unsqueeze(-5).expand(*batch, Kh, Kr, C, n, n).flatten(-5, -4)
+        mu_r = mu_r.unsqueeze(-4).expand(*batch, Kh, Kr, C, n).flatten(-4, -3)
+    else:
+        ih, ir = index // Kr, index % Kr
         gm = index[..., None, None, None].expand(*index.shape, C, n, n)
-        L, cov_h, cov_r = L.gather(-4, gm), cov_h.gather(-4, gm), cov_r.gather(-4, gm)
-        sid = sid.gather(-4, index[..., None, None, None].expand(*index.shape, C, n, 1))
-        mu_r = mu_r.gather(-3, index[..., None, None].expand(*index.shape, C, n))
-    loc = (mu_r + (cov_r @ sid).squeeze(-1)).reshape(*mu_r.shape[:-2], D)
+        L = L.gather(-4, gm)
+        z = z.gather(-3, gm[..., 0])
+        cov_h = cov_h.gather(-4, ih[..., None, None, None].expand(*index.shape, C, n, n))
+        cov_r = cov_r.gather(-4, ir[..., None, None, None].expand(*index.shape, C, n, n))
+        mu_r = mu_r.gather(-3, ir[..., None, None].expand(*index.shape, C, n))
+    shift = (cov_r @ solve_lower_t(L, z).unsqueeze(-1)).squeeze(-1)  # Σ_r S^{-1} Δ
     cov = cov_h @ cholesky_solve(cov_r, L)
-    return loc, 0.5 * (cov + cov.transpose(-1, -2))
+    return shift, 0.5 * (cov + cov.transpose(-1, -2)), mu_r
 
 
 def delta_product_terms(
@@ -147,7 +160,8 @@ def delta_product_terms(
 ) -> DeltaProductTerms:
     """All pairwise terms of the δ-product (see :class:`DeltaProductTerms`)."""
     pw = _pairwise(human, robot, coefficient)
-    loc, cov = _blend(pw)
+    shift, cov, mu_r = _blend(pw)
+    loc = (mu_r + shift).flatten(-2)
     Kh, Kr = pw.log_coefficient.shape[-2:]
     loc = loc.reshape(*loc.shape[:-2], Kh, Kr, loc.shape[-1])
     cov = cov.reshape(*cov.shape[:-4], Kh, Kr, *cov.shape[-3:])
