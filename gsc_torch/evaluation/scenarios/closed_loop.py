@@ -121,8 +121,8 @@ class ClosedLoopScenario(CrowdReplayScenario):
     ``t0``. At each step ``k`` the human model sees the operator's last ``obs_len`` commands, the
     robot model plans from the platform's position ``p_k`` (its goals by ``robot_goal``, from
     the platform's own past; the crowd forecast from the people's last two positions), the
-    arbiter fuses both, and the platform moves to the first waypoint of the shared command (it
-    stays where the arbiter stops).
+    arbiter fuses both, and the platform moves to the first waypoint of the shared command, at
+    most ``platform_max_speed`` (it stays where the arbiter stops).
 
     The simulated operator wants their own route, on their chosen side: every step they aim at
     the point ``lookahead`` metres ahead, along their recorded path, of the point of it closest
@@ -145,6 +145,8 @@ class ClosedLoopScenario(CrowdReplayScenario):
         crowd: ``"replay"`` or ``"social_force"`` (above).
         social_force: keyword arguments of :class:`SocialForceCrowd` (``tau``, ``oversampling``,
             ``v0``, ``sigma``).
+        platform_max_speed: the platform moves at most this fast (m/s): it executes the first
+            waypoint of the shared command as far as its drive allows.
         (others: see :class:`CrowdReplayScenario`)
     """
 
@@ -158,6 +160,7 @@ class ClosedLoopScenario(CrowdReplayScenario):
         operator_noise: float = 0.0,
         crowd: CrowdModel = "replay",
         social_force: dict[str, float] | None = None,
+        platform_max_speed: float = 2.0,
         **kwargs: Any,
     ) -> None:
         kwargs.setdefault("crowd_forecast", "constant_velocity")
@@ -174,7 +177,10 @@ class ClosedLoopScenario(CrowdReplayScenario):
         unknown = set(sf) - {"tau", "oversampling", "v0", "sigma", "default_speed"}
         if unknown:
             raise ValueError(f"social_force: unknown keys {sorted(unknown)}")
+        if not (isinstance(platform_max_speed, (int, float)) and platform_max_speed > 0):
+            raise ValueError(f"platform_max_speed must be a number > 0, got {platform_max_speed!r}")
         self.steps, self.lookahead, self.operator_noise = steps, lookahead, operator_noise
+        self.platform_max_speed = float(platform_max_speed)
         self.crowd, self.social_force = crowd, sf
         # future annotations needed: the operator's route over the executed steps, and the
         # oracle goal one horizon after the last step where that ablation is asked for
@@ -291,7 +297,11 @@ class ClosedLoopScenario(CrowdReplayScenario):
             if "noise" in batch.extra:
                 c = c + batch.extra["noise"][:, k]
             cmds = torch.cat([cmds, c[:, None]], 1)
-            p_next = c if arbiter is None else unflatten_trajectory(out.command)[:, 0]
+            target = c if arbiter is None else unflatten_trajectory(out.command)[:, 0]
+            step = target - p
+            n = step.norm(dim=-1, keepdim=True)
+            limit = self.platform_max_speed * self.dt
+            p_next = torch.where(n > limit, p + step * (limit / n.clamp_min(1e-12)), target)
             if sim is not None:
                 sim.place_platform(p_next, (p_next - p) / self.dt)
                 now = sim.positions().to(dtype)
