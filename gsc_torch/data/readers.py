@@ -502,8 +502,11 @@ def read_trajnetpp(
         if "scene" in obj:
             scenes += 1
             sc = obj["scene"]
-            if isinstance(sc, dict) and isinstance(sc.get("fps"), (int, float)):
-                fps_seen.add(float(sc["fps"]))
+            if isinstance(sc, dict) and isinstance(sc.get("fps"), (int, float)) and not isinstance(sc.get("fps"), bool):
+                fps = float(sc["fps"])
+                if not (math.isfinite(fps) and fps > 0 and math.isfinite(1.0 / fps) and 1.0 / fps < 3600.0):
+                    raise LogFormatError(path, lineno, f"scene 'fps' must be a positive frame rate (at least one frame an hour), got {sc['fps']!r}", "fps")
+                fps_seen.add(fps)
             continue
         tr = obj["track"]
         if not isinstance(tr, dict):
@@ -697,6 +700,11 @@ def read_log(path: PathLike, format: str = "auto", **kw: Any) -> Recording:
         "trajnetpp": read_trajnetpp,
         "rosbag": read_rosbag,
     }
+    p = Path(path)
+    if not p.exists():
+        raise FileNotFoundError(f"log {str(path)!r} not found")
+    if p.is_dir() and not (p / "metadata.yaml").is_file() and format in ("auto", "rosbag"):
+        raise LogFormatError(path, None, "is a directory, not a log file (a ROS 2 bag folder holds metadata.yaml)")
     fmt = _guess_format(path) if format == "auto" else format
     if fmt not in readers:
         raise ValueError(f"unknown format {format!r}; expected 'auto' or one of {LOG_FORMATS}")

@@ -17,13 +17,35 @@ import numpy as np
 __all__ = ["Track", "Recording", "ReadSummary", "LogFormatError"]
 
 
+def _display_path(path: str) -> str:
+    """``path`` relative to the data root, else to the working directory, else as given."""
+    p = Path(path)
+    try:
+        absolute = p.resolve()
+    except OSError:
+        return path
+    bases = []
+    env = os.environ.get("GSC_DATA_ROOT", "").strip()
+    if env:
+        bases.append(Path(env).expanduser())
+    bases.append(Path.cwd())
+    for base in bases:
+        try:
+            return str(absolute.relative_to(base.resolve()))
+        except (ValueError, OSError):
+            continue
+    return path
+
+
 class LogFormatError(ValueError):
     """A log file cannot be read: a malformed line, a bad value, a duplicate time stamp, no data.
 
     Parameters
     ----------
     path : str or os.PathLike
-        The file at fault. Only its name is shown in the message.
+        The file at fault, shown relative to the data root (``GSC_DATA_ROOT``) when it lies under
+        it, else relative to the working directory when under it, else as given: two files of
+        the same name (``eth/obsmat.txt``, ``hotel/obsmat.txt``) are told apart.
     line : int or None
         1-based line number of the offending row, or ``None`` when the problem concerns the whole
         file (for example a file with no data rows).
@@ -35,7 +57,7 @@ class LogFormatError(ValueError):
     Examples
     --------
     >>> str(LogFormatError("data/biwi_eth.txt", 17, "non-numeric field 'abc' in column 'x'", "x"))
-    "biwi_eth.txt:17: non-numeric field 'abc' in column 'x'"
+    "data/biwi_eth.txt:17: non-numeric field 'abc' in column 'x'"
     """
 
     def __init__(
@@ -49,7 +71,7 @@ class LogFormatError(ValueError):
         self.line = line
         self.column = column
         self.message = message
-        where = Path(self.path).name or self.path
+        where = _display_path(self.path)
         if line is not None:
             where = f"{where}:{line}"
         super().__init__(f"{where}: {message}")

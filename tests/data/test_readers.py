@@ -61,6 +61,12 @@ def raises_at(path_name: str, line: int | None, *fragments: str):
 # ---------------------------------------------------------------------------------------------
 
 
+@pytest.fixture(autouse=True)
+def _in_tmp(tmp_path, monkeypatch):
+    """Work in the test's folder: error messages show paths relative to the working directory."""
+    monkeypatch.chdir(tmp_path)
+
+
 class TestTrack:
     def test_valid_track_is_readonly_float64(self):
         tr = Track("a", [0.0, 0.4, 1.2], [[0, 0], [1, 0], [2, 0]])
@@ -88,12 +94,31 @@ class TestTrack:
 
     def test_log_format_error_message_and_pickle(self):
         e = LogFormatError("some/dir/biwi_eth.txt", 17, "non-numeric field 'abc' in column 'x'", "x")
-        assert str(e) == "biwi_eth.txt:17: non-numeric field 'abc' in column 'x'"
+        assert str(e) == "some/dir/biwi_eth.txt:17: non-numeric field 'abc' in column 'x'"  # relative to the cwd
         assert isinstance(e, ValueError)
         assert (e.line, e.column) == (17, "x")
         e2 = pickle.loads(pickle.dumps(e))
         assert str(e2) == str(e) and e2.path == e.path and e2.column == "x"
         assert str(LogFormatError("f.txt", None, "empty file")) == "f.txt: empty file"
+
+    def test_log_format_error_names_the_path_under_the_data_root(self, tmp_path, monkeypatch):
+        """Two files called obsmat.txt (eth and hotel) are told apart."""
+        monkeypatch.setenv("GSC_DATA_ROOT", str(tmp_path))
+        monkeypatch.chdir("/")
+        e = LogFormatError(tmp_path / "eth_ucy" / "hotel" / "obsmat.txt", 50, "bad")
+        assert str(e) == "eth_ucy/hotel/obsmat.txt:50: bad"
+
+    def test_read_log_on_a_directory_and_a_missing_file(self, tmp_path):
+        with pytest.raises(LogFormatError, match="is a directory"):
+            read_log(tmp_path)
+        with pytest.raises(FileNotFoundError, match="not found"):
+            read_log(tmp_path / "nope.csv")
+
+    def test_trajnetpp_absurd_fps_names_file_and_line(self, tmp_path):
+        p = tmp_path / "t.ndjson"
+        p.write_text('{"scene": {"id": 0, "fps": 1e-320}}\n{"track": {"f": 0, "p": 1, "x": 0.0, "y": 0.0}}\n')
+        with pytest.raises(LogFormatError, match=r"t\.ndjson:1: scene 'fps'"):
+            read_log(p)
 
 
 # ---------------------------------------------------------------------------------------------
