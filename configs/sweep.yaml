@@ -1,11 +1,36 @@
 # Sensitivity of C_CSC - C_GSC to the three settings a reviewer asks about, on a subset of the five
-# scenes: GSC's agreement level (one GSC arbiter per level -> plots/sweep_agreement.png), the
+# scenes: GSC's agreement level (one GSC arbiter per level, on the default protocol, the first
+# scenario -> plots/sweep_agreement.png), the
 # collision radius (recomputed from the records -> plots/sweep_radius_*.png), and the error of the
 # robot's goal (destination known plus N(0, s^2) per axis, one scenario per s -> plots/sweep_goal_noise.png).
 #   gsc-eval --config configs/sweep.yaml
 run_dir: runs/sweep
 data_root: null
 scenarios:
+  - class_path: gsc_torch.evaluation.CrowdReplayScenario
+    init_args:
+      name: default
+      scenes: [eth, hotel, univ, zara1, zara2]
+      stride: 4
+      max_episodes_per_scene: 300
+      robot_goal: destinations
+      human_model:   # out of sample everywhere: each scene gets the model trained without it
+        class_path: gsc_torch.evaluation.LeaveOneSceneOutHumanModel
+        init_args:
+          paths:
+            eth: checkpoints/human_loo_eth.pt
+            hotel: checkpoints/human_loo_hotel.pt
+            univ: checkpoints/human_loo_univ.pt
+            zara1: checkpoints/human_loo_zara1.pt
+            zara2: checkpoints/human_loo_zara2.pt
+      robot_speed: operator
+      robot_model:
+        class_path: gsc_torch.models.RobotIntentModel
+        init_args:
+          noise: 0.0025  # (5 cm)^2 white noise: the smooth RBF prior alone is near singular
+          planner:
+            class_path: gsc_torch.models.HomotopyPlanner
+            init_args: {horizon: 12, dt: 0.4, max_speed: 1.8, num_candidates: 16, iterations: 30}
   - class_path: gsc_torch.evaluation.CrowdReplayScenario
     init_args:
       name: goal_noise_0.0
