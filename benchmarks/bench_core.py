@@ -605,6 +605,148 @@ def memory_table(mem: list[dict[str, Any]], markdown: bool) -> str:
     return render(headers, body, markdown)
 
 
+# ------------------------------------------------------------------------- anchors (issue 8)
+def soa_closed_form(h: dict[str, torch.Tensor], r: dict[str, torch.Tensor]) -> torch.Tensor:
+    """What a user writes for ``D = 2`` in plain torch: structure of arrays, closed-form 2x2.
+
+    Exact ("normalized") coefficients of every pair, the arg max pair's blended mean; no stops,
+    no validation, no mode search. ``h``/``r``: keyword arguments of :class:`GaussianMixture`.
+    """
+    ha, hb, _, hc = h["covariance_matrix"].flatten(-2).unbind(-1)
+    ra, rb, _, rc = r["covariance_matrix"].flatten(-2).unbind(-1)
+    a = ha.unsqueeze(-1) + ra.unsqueeze(-2)  # ... Kh Kr
+    b = hb.unsqueeze(-1) + rb.unsqueeze(-2)
+    c = hc.unsqueeze(-1) + rc.unsqueeze(-2)
+    hx, hy = h["loc"].unbind(-1)
+    rx, ry = r["loc"].unbind(-1)
+    dx, dy = hx.unsqueeze(-1) - rx.unsqueeze(-2), hy.unsqueeze(-1) - ry.unsqueeze(-2)
+    l11 = a.sqrt()
+    l21 = b / l11
+    l22 = (c - l21 * l21).sqrt()
+    z1 = dx / l11
+    z2 = (dy - l21 * z1) / l22
+    logc = (torch.log_softmax(h["logits"], -1).unsqueeze(-1) + torch.log_softmax(r["logits"], -1).unsqueeze(-2)
+            - 0.5 * (z1 * z1 + z2 * z2) - torch.log(l11 * l22))
+    best = logc.flatten(-2).argmax(-1, keepdim=True)
+    pick = lambda t: t.flatten(-2).gather(-1, best).squeeze(-1)  # noqa: E731
+    # blended mean of the best pair: μ_r + Σ_r S^{-1} Δ with S^{-1} Δ = L^{-T} z
+    x2 = pick(z2) / pick(l22)
+    x1 = (pick(z1) - pick(l21) * x2) / pick(l11)
+    kr = best.squeeze(-1) % rx.shape[-1]
+    g = lambda t: t.gather(-1, kr.unsqueeze(-1)).squeeze(-1)  # noqa: E731
+    sx, sy = g(ra) * x1 + g(rb) * x2, g(rb) * x1 + g(rc) * x2
+    return torch.stack([g(rx) + sx, g(ry) + sy], -1)
+
+
+def _compiled_default() -> Callable[..., Any] | None:
+    try:
+        return torch.compile(GSCArbiter(), fullgraph=True)
+    except Exception:  # pragma: no cover - torch without inductor
+        return None
+
+
+def anchors(args: argparse.Namespace) -> None:
+    """The issue-8 figures, each beside its anchor, measured side by side (round-robin) in one run."""
+    from gsc_torch.modes import find_modes
+
+    print("\n# anchors (issue 8): every figure beside the simple alternative it must beat, one run, medians", flush=True)
+    lines: list[list[str]] = []
+
+    def add(config: str, what: str, sec: float, B: int, anchor: str, ratio: float) -> None:
+        lines.append([config, what, fmt(sec * 1e6), fmt_rate(B / sec), anchor, f"{ratio:.2f}"])
+
+    with torch.inference_mode(), warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # jitter notices on random problems; inductor deprecations
+        # B = 1 latency, 2x2, D = 2, float64, mixtures prebuilt
+        hs, rs = make_problems(args.seed, 1, 2, 2, 2)
+        kh, kr = to_torch(hs, "float64", "dense", True), to_torch(rs, "float64", "dense", True)
+        h, r = GaussianMixture(**kh), GaussianMixture(**kr)
+        nargs = naive_inputs(hs, rs, 1, np.float64)
+        coef, default = GSCArbiter(argmax="coefficient"), GSCArbiter()
+        group: dict[str, Callable[[], Any]] = {
+            "naive": lambda: naive_arbitrate(*nargs),
+            "soa": lambda: soa_closed_form(kh, kr),
+            "construct": lambda: (GaussianMixture(**kh), GaussianMixture(**kr)),
+            "coef": lambda: coef(h, r),
+            "default": lambda: default(h, r),
+        }
+        if not args.no_compile:
+            t0 = time.perf_counter()
+            compiled = _compiled_default()
+            if compiled is not None:
+                compiled(h, r)
+                group["compiled"] = lambda: compiled(h, r)
+                print(f"#   torch.compile(GSCArbiter(), fullgraph=True): {time.perf_counter() - t0:.1f} s to compile",
+                      flush=True)
+            program = torch.export.export(default, (h, r)).module()
+            group["exported"] = lambda: program(h, r)
+        if args.aoti:
+            import tempfile
+
+            t0 = time.perf_counter()
+            hold = torch.zeros(2, dtype=torch.float64)
+            with tempfile.TemporaryDirectory() as tmp:
+                path = default.export_package(os.path.join(tmp, "gsc.pt2"), h, r, hold)
+                package = torch._inductor.aoti_load_package(path)
+            print(f"#   AOTInductor package built and loaded in {time.perf_counter() - t0:.1f} s", flush=True)
+            group["aoti"] = lambda: package(h, r, hold)
+        secs = time_group(group, args.budget)
+        cfg = "float64 B=1 2×2 D=2"
+        nv = secs["naive"]
+        add(cfg, "naive numpy loop (paper rule)", nv, 1, "naive", 1.0)
+        add(cfg, "SoA closed form, plain torch", secs["soa"], 1, "naive", secs["soa"] / nv)
+        add(cfg, "validated construction (both)", secs["construct"], 1, "naive", secs["construct"] / nv)
+        add(cfg, "GSCArbiter(argmax='coefficient')", secs["coef"], 1, "naive", secs["coef"] / nv)
+        add(cfg, "GSCArbiter() default, eager", secs["default"], 1, "naive", secs["default"] / nv)
+        for key, name in (("compiled", "default, torch.compile fullgraph"), ("exported", "default, torch.export module"),
+                          ("aoti", "default, AOTInductor package")):
+            if key in secs:
+                add(cfg, name, secs[key], 1, "naive", secs[key] / nv)
+
+        # throughput, D = 2, 4x4, B = 16384, float32
+        B = 16384 if not args.quick else 4096
+        hs, rs = make_problems(args.seed, B, 4, 4, 2)
+        kh, kr = to_torch(hs, "float32", "dense", False), to_torch(rs, "float32", "dense", False)
+        h, r = GaussianMixture(**kh), GaussianMixture(**kr)
+        secs = time_group({"soa": lambda: soa_closed_form(kh, kr), "coef": lambda: coef(h, r),
+                           "default": lambda: default(h, r)}, args.budget)
+        cfg = f"float32 B={B} 4×4 D=2"
+        add(cfg, "SoA closed form, plain torch", secs["soa"], B, "SoA", 1.0)
+        add(cfg, "GSCArbiter(argmax='coefficient')", secs["coef"], B, "SoA", secs["coef"] / secs["soa"])
+        add(cfg, "GSCArbiter() default", secs["default"], B, "coef", secs["default"] / secs["coef"])
+        res = find_modes(coef(h, r).joint)
+        it2 = res.point_iterations.double()
+        iters_d2 = (f"{cfg}: mean-shift iterations per start: median {it2.median():.0f}, mean {it2.mean():.1f}, "
+                    f"max {int(it2.max())}, at the cap ({100}) {(it2 >= 100).double().mean():.2%}")
+
+        # D = 40 (2 blocks of 20x20), 4x4, B = 1024, float32
+        B = 1024 if not args.quick else 256
+        hs, rs = make_problems(args.seed, B, 4, 4, 2 * T_TRAJ)
+        kh, kr = to_torch(hs, "float32", "block", False), to_torch(rs, "float32", "block", False)
+        h, r = GaussianMixture(**kh), GaussianMixture(**kr)
+        hc, rc = kh["block_covariance"], kr["block_covariance"]
+        secs = time_group({
+            "chol": lambda: torch.linalg.cholesky_ex(hc.unsqueeze(-4) + rc.unsqueeze(-5)),
+            "coef": lambda: coef(h, r),
+            "default": lambda: default(h, r),
+            "construct": lambda: (GaussianMixture(**kh), GaussianMixture(**kr)),
+        }, args.budget)
+        cfg = f"float32 B={B} 4×4 D=40 block"
+        add(cfg, "block Cholesky of the pair sums alone", secs["chol"], B, "chol", 1.0)
+        add(cfg, "GSCArbiter(argmax='coefficient')", secs["coef"], B, "chol", secs["coef"] / secs["chol"])
+        add(cfg, "GSCArbiter() default", secs["default"], B, "chol", secs["default"] / secs["chol"])
+        add(cfg, "validated construction (both)", secs["construct"], B, "chol", secs["construct"] / secs["chol"])
+        res = find_modes(coef(h, r).joint)
+        it40 = res.point_iterations.double()
+        iters_d40 = (f"{cfg}: mean-shift iterations per start: median {it40.median():.0f}, mean {it40.mean():.1f}, "
+                     f"max {int(it40.max())}, at the cap ({100}) {(it40 >= 100).double().mean():.2%}")
+    headers = ["problem", "what", "µs", "prob/s", "anchor", "÷ anchor"]
+    print(render(headers, lines, args.markdown))
+    print(iters_d2)
+    print(iters_d40)
+    print("÷ anchor = this time / the anchor's time in the same round-robin group (below 1 = faster).")
+
+
 # ---------------------------------------------------------------------------------------- main
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(
@@ -623,6 +765,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="working-set cap per measurement in MiB (larger batches are sub-batched)")
     p.add_argument("--no-memory", action="store_true", help="skip the peak-RSS measurements")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--anchors-only", action="store_true", help="only the issue-8 anchor table (~1-2 min)")
+    p.add_argument("--no-anchors", action="store_true", help="skip the issue-8 anchor table")
+    p.add_argument("--no-compile", action="store_true", help="anchors without torch.compile / torch.export")
+    p.add_argument("--aoti", action="store_true", help="anchors: also build and time an AOTInductor package")
     p.add_argument("--_memory-child", dest="memory_child", default=None, help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     a.budget = a.budget if a.budget is not None else (0.1 if a.quick else 0.5)
@@ -649,9 +795,14 @@ def main(argv: list[str] | None = None) -> None:
         f"{torch.get_num_threads()} thread(s), {os.cpu_count()} CPU(s); budget {args.budget:g} s/measurement",
         flush=True,
     )
+    t_start = time.perf_counter()
+    if not args.no_anchors:
+        anchors(args)
+        if args.anchors_only:
+            print(f"\n# total {time.perf_counter() - t_start:.0f} s")
+            return
     bench = Bench(args)
     rows: list[Row] = []
-    t_start = time.perf_counter()
     for dt, (Kh, Kr), D, lay in grid:
         for B in Bs:  # ascending: a larger B reuses the per-problem cost measured at a smaller one
             r = bench.run_row(Row(dt, B, Kh, Kr, D, lay))

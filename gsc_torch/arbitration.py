@@ -15,6 +15,7 @@ import torch.utils._pytree as pytree
 from torch import nn
 
 from .errors import IncompatibleMixturesError
+from .linalg import logsumexp
 from .mixture import GaussianMixture
 from .modes import _mode_search
 from .product import Coefficient, _blend, _pairwise
@@ -212,12 +213,12 @@ class GSCArbiter(Arbiter):
         shift, cov, mu_r = _blend(pw, idx)  # only the kept pairs pay for their solves and covariances
         pairs = torch.stack([idx // Kr, idx % Kr], dim=-1).masked_fill(~used.unsqueeze(-1), -1)
 
-        lse = torch.logsumexp(log_coef, dim=-1)
+        lse = logsumexp(log_coef)
         if self.coefficient == "normalized":
             log_evidence = lse
         else:
-            log_evidence = torch.logsumexp(pw.log_normalized.flatten(-2), dim=-1)
-        pruned = (-torch.expm1(torch.logsumexp(top, dim=-1) - lse)).clamp_min(0.0) + 0.0
+            log_evidence = logsumexp(pw.log_normalized.flatten(-2))
+        pruned = (-torch.expm1(logsumexp(top) - lse)).clamp_min(0.0) + 0.0
 
         # a decision, not differentiated (detach, not no_grad: no grad-mode region in exported graphs);
         # padded pairs never agree: their distance counts as infinite

@@ -163,4 +163,12 @@ def block_half_log_det(scale_tril: torch.Tensor) -> torch.Tensor:
     return scale_tril.diagonal(dim1=-2, dim2=-1).log().sum((-1, -2))
 
 
+def logsumexp(x: torch.Tensor) -> torch.Tensor:
+    """``torch.logsumexp(x, -1)`` for rows with at least one finite entry, written out: five
+    elementwise ops instead of ATen's general kernel (several times slower for the few entries of
+    a mixture row)."""
+    m = x.amax(-1, keepdim=True)
+    return (x - m).exp().sum(-1).log() + m.squeeze(-1)
+
+
 LOG_2PI = math.log(2.0 * math.pi)

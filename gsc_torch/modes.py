@@ -25,7 +25,7 @@ from typing import NamedTuple
 
 import torch
 
-from .linalg import LOG_2PI, _is_tracing, block_half_log_det, cholesky_solve
+from .linalg import LOG_2PI, _is_tracing, block_half_log_det, cholesky_solve, logsumexp
 from .mixture import GaussianMixture
 
 __all__ = ["ModeSearchResult", "find_modes"]
@@ -58,49 +58,80 @@ def local_origin(logits: torch.Tensor, loc: torch.Tensor) -> torch.Tensor:
     return loc.gather(-2, best[..., None, None].expand(*best.shape, 1, loc.shape[-1])).squeeze(-2)
 
 
-def _precisions(tril: torch.Tensor) -> torch.Tensor:
-    """``(... x n x n)`` lower factors -> the inverse matrices ``(L L^T)^{-1}``."""
+def _softmax(lp: torch.Tensor) -> torch.Tensor:
+    """``softmax`` over the last dimension, written out (5x faster than ``torch.softmax`` on CPU
+    for the few components of a joint; at least one entry per row is finite)."""
+    e = (lp - lp.amax(-1, keepdim=True)).exp()
+    return e / e.sum(-1, keepdim=True)
+
+
+class _Params(NamedTuple):
+    """What one step reads. ``lw (... x K)``: log weights minus half log-determinants; ``n = 2``
+    blocks as elementwise fields ``(... x K x C)`` (means ``m1, m2``, precisions ``p11, p12,
+    p22``), otherwise ``mu (... x K x C x n)`` and ``prec (... x K x C x n x n)``."""
+
+    lw: torch.Tensor
+    mu: torch.Tensor | None = None
+    prec: torch.Tensor | None = None
+    m1: torch.Tensor | None = None
+    m2: torch.Tensor | None = None
+    p11: torch.Tensor | None = None
+    p12: torch.Tensor | None = None
+    p22: torch.Tensor | None = None
+
+
+def _params(mu: torch.Tensor, tril: torch.Tensor, lw: torch.Tensor) -> _Params:
     if tril.shape[-1] == 2:
-        l11, l21, l22 = tril[..., 0, 0], tril[..., 1, 0], tril[..., 1, 1]
+        l11, _, l21, l22 = tril.flatten(-2).unbind(-1)
         i11, i22 = 1.0 / l11, 1.0 / l22
         i21 = -l21 * i11 * i22  # L^{-1} = [[i11, 0], [i21, i22]], P = L^{-T} L^{-1}
-        p11, p12, p22 = i11 * i11 + i21 * i21, i21 * i22, i22 * i22
-        return torch.stack([p11, p12, p12, p22], -1).unflatten(-1, (2, 2))
-    return torch.cholesky_inverse(tril)
+        m1, m2 = mu.unbind(-1)
+        return _Params(lw, m1=m1, m2=m2, p11=i11 * i11 + i21 * i21, p12=i21 * i22, p22=i22 * i22)
+    return _Params(lw, mu=mu, prec=torch.cholesky_inverse(tril))
 
 
-def _solve_spd(A: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
-    """``A^{-1} g`` for SPD ``A (... x n x n)``, ``g (... x n)``; ``n = 2`` in closed form."""
-    if A.shape[-1] == 2:
-        a, b, c = A[..., 0, 0], A[..., 0, 1], A[..., 1, 1]
-        g1, g2 = g[..., 0], g[..., 1]
-        det = a * c - b * b
-        return torch.stack([c * g1 - b * g2, a * g2 - b * g1], -1) / det.unsqueeze(-1)
-    L, _ = torch.linalg.cholesky_ex(A)
-    return cholesky_solve(g.unsqueeze(-1), L).squeeze(-1)
+def _map(fn, p: _Params) -> _Params:  # type: ignore[no-untyped-def]
+    return _Params(*(None if t is None else fn(t) for t in p))
 
 
-def _step(x: torch.Tensor, mu: torch.Tensor, prec: torch.Tensor, lw: torch.Tensor) -> torch.Tensor:
-    """One mean-shift step for points ``x (... x S x C x n)``.
+def _terms(x: torch.Tensor, p: _Params) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
+    """Unnormalised log responsibilities ``(... x S x K)`` at ``x (... x S x C x n)`` and the
+    precision-weighted residuals ``Σ_k^{-1}(μ_k - x)`` (``n = 2``: two ``(... x S x K x C)`` fields)."""
+    if p.m1 is not None:
+        assert p.m2 is not None and p.p11 is not None and p.p12 is not None and p.p22 is not None
+        x1, x2 = x.unsqueeze(-3).unbind(-1)  # ... S 1 C
+        d1, d2 = p.m1.unsqueeze(-3) - x1, p.m2.unsqueeze(-3) - x2  # ... S K C
+        p11, p12, p22 = p.p11.unsqueeze(-3), p.p12.unsqueeze(-3), p.p22.unsqueeze(-3)
+        q1, q2 = p11 * d1 + p12 * d2, p12 * d1 + p22 * d2
+        return p.lw.unsqueeze(-2) - 0.5 * (d1 * q1 + d2 * q2).sum(-1), (q1, q2)
+    assert p.mu is not None and p.prec is not None
+    diff = p.mu.unsqueeze(-4) - x.unsqueeze(-3)  # ... S K C n
+    q = (p.prec.unsqueeze(-5) @ diff.unsqueeze(-1)).squeeze(-1)  # ... S K C n
+    return p.lw.unsqueeze(-2) - 0.5 * (diff * q).sum((-1, -2)), (q,)
 
-    ``mu (... x K x C x n)`` component means, ``prec (... x K x C x n x n)`` their precisions,
-    ``lw (... x K)`` log weights minus half log-determinants. Returns the new points.
-    """
-    diff = mu.unsqueeze(-4) - x.unsqueeze(-3)  # ... S K C n
-    pd = (prec.unsqueeze(-5) @ diff.unsqueeze(-1)).squeeze(-1)  # ... S K C n: Σ_k^{-1}(μ_k - x)
-    lp = lw.unsqueeze(-2) - 0.5 * (diff * pd).sum((-1, -2))  # ... S K
-    r = torch.softmax(lp, dim=-1)
-    A = torch.einsum("...sk,...kcij->...scij", r, prec)
-    g = torch.einsum("...sk,...skci->...sci", r, pd)
-    return x + _solve_spd(A, g)
+
+def _step(x: torch.Tensor, p: _Params) -> torch.Tensor:
+    """One mean-shift step for ``x (... x S x C x n)``: ``x + A^{-1} Σ_k r_k Σ_k^{-1}(μ_k - x)``."""
+    lp, q = _terms(x, p)
+    r = _softmax(lp).unsqueeze(-1)  # ... S K 1
+    if p.m1 is not None:
+        assert p.p11 is not None and p.p12 is not None and p.p22 is not None
+        q1, q2 = q
+        a11, a12, a22 = ((r * t.unsqueeze(-3)).sum(-2) for t in (p.p11, p.p12, p.p22))  # ... S C
+        g1, g2 = (r * q1).sum(-2), (r * q2).sum(-2)
+        det = a11 * a22 - a12 * a12
+        return x + torch.stack([a22 * g1 - a12 * g2, a11 * g2 - a12 * g1], -1) / det.unsqueeze(-1)
+    assert p.prec is not None
+    A = (r[..., None, None] * p.prec.unsqueeze(-5)).sum(-4)  # ... S C n n
+    g = (r.unsqueeze(-1) * q[0]).sum(-3)  # ... S C n
+    LA, _ = torch.linalg.cholesky_ex(A)
+    return x + cholesky_solve(g.unsqueeze(-1), LA).squeeze(-1)
 
 
-def _log_prob(x: torch.Tensor, mu: torch.Tensor, prec: torch.Tensor, lw: torch.Tensor) -> torch.Tensor:
-    """``(... x S)`` the mixture's log density at ``x (... x S x C x n)`` (arguments as :func:`_step`)."""
-    diff = mu.unsqueeze(-4) - x.unsqueeze(-3)  # ... S K C n
-    maha = (diff * (prec.unsqueeze(-5) @ diff.unsqueeze(-1)).squeeze(-1)).sum((-1, -2))
-    D = x.shape[-1] * x.shape[-2]
-    return torch.logsumexp(lw.unsqueeze(-2) - 0.5 * maha, dim=-1) - 0.5 * D * LOG_2PI
+def _log_prob(x: torch.Tensor, p: _Params) -> torch.Tensor:
+    """``(... x S)`` the mixture's log density at ``x (... x S x C x n)``."""
+    lp, _ = _terms(x, p)
+    return logsumexp(lp) - 0.5 * (x.shape[-1] * x.shape[-2]) * LOG_2PI
 
 
 def _moving(new: torch.Tensor, old: torch.Tensor, tol: float) -> torch.Tensor:
@@ -157,8 +188,7 @@ def _mode_search(
     n = D // C
     mu = mixture.loc_blocks
     tril = mixture.block_scale_tril
-    prec = _precisions(tril)
-    lw = mixture.log_weights - block_half_log_det(tril)
+    p = _params(mu, tril, mixture.log_weights - block_half_log_det(tril))
     batch = mu.shape[:-3]
     x = mu if starts is None else starts.reshape(*starts.shape[:-1], C, n).expand(*batch, -1, C, n)
     S = x.shape[-3]
@@ -166,25 +196,21 @@ def _mode_search(
     if masked is None:
         masked = traced or batch.numel() * S <= 64
     if traced:
-        x, counts = _masked_while(x, mu, prec, lw, max_iter, tol)
+        x, counts = _masked_while(x, p, max_iter, tol)
         it = max_iter
     elif masked:
-        x, counts, it = _masked_loop(x, mu, prec, lw, max_iter, tol)
+        x, counts, it = _masked_loop(x, p, max_iter, tol)
     else:
-        x, counts, it = _active_set(x, mu, prec, lw, max_iter, tol)
-    modes = x.reshape(*batch, S, D)
-    log_prob = _log_prob(x, mu, prec, lw)
-    return modes, log_prob, it, counts
+        x, counts, it = _active_set(x, p, max_iter, tol)
+    return x.reshape(*batch, S, D), _log_prob(x, p), it, counts
 
 
-def _masked_loop(
-    x: torch.Tensor, mu: torch.Tensor, prec: torch.Tensor, lw: torch.Tensor, max_iter: int, tol: float
-) -> tuple[torch.Tensor, torch.Tensor, int]:
+def _masked_loop(x: torch.Tensor, p: _Params, max_iter: int, tol: float) -> tuple[torch.Tensor, torch.Tensor, int]:
     active = torch.ones(x.shape[:-2], dtype=torch.bool, device=x.device)
     counts = torch.zeros(x.shape[:-2], dtype=torch.int64, device=x.device)
     it = 0
     for it in range(1, max_iter + 1):
-        new = _step(x, mu, prec, lw)
+        new = _step(x, p)
         counts = counts + active
         moved = _moving(new, x, tol)
         x = torch.where(active[..., None, None], new, x)
@@ -194,13 +220,11 @@ def _masked_loop(
     return x, counts, it
 
 
-def _masked_while(
-    x: torch.Tensor, mu: torch.Tensor, prec: torch.Tensor, lw: torch.Tensor, max_iter: int, tol: float
-) -> tuple[torch.Tensor, torch.Tensor]:
+def _masked_while(x: torch.Tensor, p: _Params, max_iter: int, tol: float) -> tuple[torch.Tensor, torch.Tensor]:
     from torch._higher_order_ops import while_loop
 
     # fresh buffers: AOTInductor mishandles views of intermediates captured by the loop body
-    mu, prec, lw = mu.clone(), prec.clone(), lw.clone()
+    p = _map(torch.clone, p)
     active = torch.ones(x.shape[:-2], dtype=torch.bool, device=x.device)
     counts = torch.zeros(x.shape[:-2], dtype=torch.int64, device=x.device)
     i0 = torch.zeros((), dtype=torch.int64, device=x.device)
@@ -211,7 +235,7 @@ def _masked_while(
     def body(
         i: torch.Tensor, x: torch.Tensor, active: torch.Tensor, counts: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        new = _step(x, mu, prec, lw)
+        new = _step(x, p)
         moved = _moving(new, x, tol)
         return i + 1, torch.where(active[..., None, None], new, x), active & moved, counts + active
 
@@ -219,26 +243,33 @@ def _masked_while(
     return x, counts
 
 
-def _active_set(
-    x: torch.Tensor, mu: torch.Tensor, prec: torch.Tensor, lw: torch.Tensor, max_iter: int, tol: float
-) -> tuple[torch.Tensor, torch.Tensor, int]:
-    # Work on a flat active set: only points that still move are updated (each point's iterates
-    # are independent of what else is batched, and converged points cost nothing).
-    batch, K, C, n = mu.shape[:-3], mu.shape[-3], mu.shape[-2], mu.shape[-1]
-    S = x.shape[-3]
+def _active_set(x: torch.Tensor, p: _Params, max_iter: int, tol: float) -> tuple[torch.Tensor, torch.Tensor, int]:
+    # A shrinking working set: points that stopped moving are frozen by a mask, and the working set
+    # is compacted (gathered) only when at most half of it still moves, so the gathers cost O(log)
+    # of the iterations. Each point's iterates are independent of what else is batched.
+    batch, S, C, n = x.shape[:-3], x.shape[-3], x.shape[-2], x.shape[-1]
     P = batch.numel()
     flat = x.reshape(P * S, 1, C, n)
-    mu_f, prec_f, lw_f = mu.reshape(P, K, C, n), prec.reshape(P, K, C, n, n), lw.reshape(P, K)
-    owner = torch.arange(P, device=mu.device).repeat_interleave(S)
-    active = torch.arange(P * S, device=mu.device)
-    counts = torch.zeros(P * S, dtype=torch.int64, device=mu.device)
+    owner = torch.arange(P, device=x.device).repeat_interleave(S)
+    work = torch.arange(P * S, device=x.device)  # flat indices of the working set
+    pw = _map(lambda t: t.reshape(P, *t.shape[len(batch):])[owner], p)
+    xw = flat
+    active = torch.ones(P * S, dtype=torch.bool, device=x.device)
+    counts = torch.zeros(P * S, dtype=torch.int64, device=x.device)
     it = 0
     for it in range(1, max_iter + 1):
-        pts, o = flat[active], owner[active]
-        new = _step(pts, mu_f[o], prec_f[o], lw_f[o])
-        counts = counts.index_add(0, active, torch.ones_like(active))
-        flat = flat.index_copy(0, active, new)
-        active = active[_moving(new, pts, tol).squeeze(-1)]
-        if active.numel() == 0:
+        new = _step(xw, pw)
+        counts = counts.index_add(0, work, active.long())
+        moved = _moving(new, xw, tol).squeeze(-1)
+        xw = torch.where(active[:, None, None, None], new, xw)
+        active = active & moved
+        n_active = int(active.sum())
+        if n_active == 0:
             break
+        if 2 * n_active <= active.numel():  # compact: write back, keep only the moving points
+            flat = flat.index_copy(0, work, xw)
+            keep = active.nonzero().squeeze(-1)
+            work, xw, pw = work[keep], xw[keep], _map(lambda t: t[keep], pw)
+            active = torch.ones(keep.numel(), dtype=torch.bool, device=x.device)
+    flat = flat.index_copy(0, work, xw)
     return flat.reshape(*batch, S, C, n), counts.reshape(*batch, S), it
