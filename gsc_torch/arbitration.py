@@ -8,7 +8,7 @@ evaluation can swap them by configuration.
 from __future__ import annotations
 
 import os
-from typing import Literal, NamedTuple, Optional
+from typing import Any, Literal, NamedTuple, Optional
 
 import torch
 import torch.utils._pytree as pytree
@@ -272,8 +272,10 @@ def _chunked(fn, human, robot, hold, batch: torch.Size, chunk: int) -> Arbitrati
     out: dict[str, torch.Tensor] = {}
     for start in range(0, n, chunk):
         stop = min(start + chunk, n)
-        flat = torch.arange(start, stop, device=human.device)
-        idx = torch.unravel_index(flat, batch) if len(batch) > 1 else (flat,)
+        if len(batch) == 1:  # a slice: views of the inputs, no copies
+            idx: tuple[Any, ...] = (slice(start, stop),)
+        else:
+            idx = torch.unravel_index(torch.arange(start, stop, device=human.device), batch)
         res = fn(human[idx], robot[idx], None if hold_full is None else hold_full[idx])
         fields = {k: v for k, v in res._asdict().items() if isinstance(v, torch.Tensor)}
         fields.update(logits=res.joint.logits, loc=res.joint.loc, cov=res.joint.block_covariance)

@@ -37,7 +37,7 @@ from typing import Literal, NamedTuple
 import torch
 
 from .errors import IncompatibleMixturesError
-from .linalg import LOG_2PI, block_half_log_det, cholesky_solve, psd_safe_cholesky, solve_lower, solve_lower_t
+from .linalg import LOG_2PI, _is_tracing, block_half_log_det, cholesky_solve, psd_safe_cholesky, solve_lower, solve_lower_t
 from .mixture import GaussianMixture
 
 __all__ = ["delta_product", "DeltaProductTerms", "delta_product_terms", "Coefficient"]
@@ -123,6 +123,21 @@ def _pairwise(human: GaussianMixture, robot: GaussianMixture, coefficient: Coeff
     return _Pairwise(human, robot, log_coef, log_norm, maha, L, z)
 
 
+def _take(t: torch.Tensor, index: torch.Tensor, event_dims: int) -> torch.Tensor:
+    """``t (... x K x E)`` with ``event_dims`` trailing dims ``E``, ``index (... x k)`` -> ``(... x k x E)``.
+
+    Whole ``E`` sub-tensors are copied: for large ones from a contiguous ``t`` as rows of one
+    ``index_select`` (a memcpy per row) rather than an elementwise ``gather`` over an expanded index.
+    """
+    batch, event = index.shape[:-1], t.shape[t.dim() - event_dims :]
+    if event.numel() < 16 or not t.is_contiguous() or t.shape[:-1 - event_dims] != batch or _is_tracing():
+        shape = (*index.shape, *event)
+        return t.gather(-1 - event_dims, index.reshape(*index.shape, *([1] * event_dims)).expand(shape))
+    K, k, P = t.shape[-1 - event_dims], index.shape[-1], batch.numel()
+    rows = (index.reshape(P, k) + torch.arange(0, P * K, K, device=index.device).unsqueeze(-1)).flatten()
+    return t.reshape(P * K, *event).index_select(0, rows).reshape(*index.shape, *event)
+
+
 def _blend(pw: _Pairwise, index: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Blended means ``(... x k x D)``, covariance blocks ``(... x k x C x n x n)`` and, for the
     caller that wants to work in a local frame, the robot means ``(... x k x C x n)`` they start from.
@@ -144,12 +159,8 @@ def _blend(pw: _Pairwise, index: torch.Tensor | None = None) -> tuple[torch.Tens
         mu_r = mu_r.unsqueeze(-4).expand(*batch, Kh, Kr, C, n).flatten(-4, -3)
     else:
         ih, ir = index // Kr, index % Kr
-        gm = index[..., None, None, None].expand(*index.shape, C, n, n)
-        L = L.gather(-4, gm)
-        z = z.gather(-3, gm[..., 0])
-        cov_h = cov_h.gather(-4, ih[..., None, None, None].expand(*index.shape, C, n, n))
-        cov_r = cov_r.gather(-4, ir[..., None, None, None].expand(*index.shape, C, n, n))
-        mu_r = mu_r.gather(-3, ir[..., None, None].expand(*index.shape, C, n))
+        L, z = _take(L, index, 3), _take(z, index, 2)
+        cov_h, cov_r, mu_r = _take(cov_h, ih, 3), _take(cov_r, ir, 3), _take(mu_r, ir, 2)
     shift = (cov_r @ solve_lower_t(L, z).unsqueeze(-1)).squeeze(-1)  # Σ_r S^{-1} Δ
     cov = cov_h @ cholesky_solve(cov_r, L)
     return shift, 0.5 * (cov + cov.transpose(-1, -2)), mu_r

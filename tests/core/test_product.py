@@ -122,3 +122,20 @@ def test_incompatible_mixtures():
         delta_product(random_mixture((2,), K=2, D=2), random_mixture((3,), K=2, D=2))
     with pytest.raises(ValueError, match="coefficient"):
         delta_product(a, a, "bogus")  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("robot_batch", [(2, 3), (3,)])
+def test_arbiter_kept_pairs_equal_full_product(dtype, robot_batch):
+    """The arbiter gathers and blends only the kept pairs; they equal those of the full δ-product."""
+    h = random_mixture((2, 3), K=3, D=8, dtype=dtype, blocks=2, spread=0.7)
+    r = random_mixture(robot_batch, K=4, D=8, dtype=dtype, blocks=2, spread=0.7)
+    full = delta_product(h, r)
+    out = GSCArbiter(argmax="coefficient", k=5)(h, r)
+    flat = out.pairs[..., 0] * 4 + out.pairs[..., 1]  # human-major component index, -1 = unused
+    assert bool((flat >= 0).all()), "all 3 x 4 pairs are real: every one of the 5 slots is used"
+    loc = full.loc.gather(-2, flat[..., None].expand(*flat.shape, 8))
+    cov = full.block_covariance.gather(-4, flat[..., None, None, None].expand(*flat.shape, 2, 4, 4))
+    assert_close(out.joint.loc, loc, "kept blended means", scale=50)
+    assert_close(out.joint.block_covariance, cov, "kept blended covariances", scale=50)
+    assert_close(out.joint.logits, full.logits.gather(-1, flat), "kept coefficients", scale=50)
+    assert_close(out.command, loc[..., 0, :], "command = mean of the top pair", scale=50)
