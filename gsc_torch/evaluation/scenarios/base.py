@@ -146,7 +146,7 @@ def cat_mixtures(parts: Sequence[GaussianMixture], index: torch.Tensor) -> Gauss
             logits.append(p.logits)
             loc.append(p.loc)
             cov.append(c)
-    return GaussianMixture._raw(torch.cat(logits)[index], torch.cat(loc)[index], torch.cat(cov)[index], None)
+    return GaussianMixture(torch.cat(logits)[index], torch.cat(loc)[index], block_covariance=torch.cat(cov)[index], validate_args=False)
 
 
 def retime(paths: torch.Tensor, start: torch.Tensor, speed: torch.Tensor, dt: float) -> torch.Tensor:

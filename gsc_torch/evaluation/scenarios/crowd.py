@@ -411,7 +411,7 @@ class CrowdReplayScenario(Scenario):
             paths = unflatten_trajectory(robot.loc)
             loc = flatten_trajectory(retime(paths, start, self._operator_speed(history), self.dt))
             loc = torch.where(torch.isfinite(robot.logits)[..., None], loc, robot.loc)
-            robot = GaussianMixture._raw(robot.logits, loc, robot.block_covariance, None)
+            robot = GaussianMixture(robot.logits, loc, block_covariance=robot.block_covariance, validate_args=False)
         return robot
 
     def robot_goals(
@@ -493,7 +493,7 @@ class CrowdReplayScenario(Scenario):
         loc = loc.reshape(B, G * P, Dm).gather(1, order[..., None].expand(-1, -1, Dm))
         full_cov = full_cov.reshape(B, G * P, *cov.shape[-3:])
         full_cov = full_cov.gather(1, order[:, :, None, None, None].expand(-1, -1, *cov.shape[-3:]))
-        robot = GaussianMixture._raw(logits, loc, full_cov, None)
+        robot = GaussianMixture(logits, loc, block_covariance=full_cov, validate_args=False)
         return robot, goals
 
     def _human(self, obs: torch.Tensor, specs: Sequence[EpisodeSpec]) -> GaussianMixture:
