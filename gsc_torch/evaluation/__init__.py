@@ -23,7 +23,6 @@ from .runner import HUMAN_REFERENCE, Evaluation
 from .scenarios import (
     ClosedLoopScenario,
     CrowdReplayScenario,
-    SocialForceCrowd,
     DegradedTeleopScenario,
     EpisodeBatch,
     EpisodeSpec,
@@ -31,6 +30,7 @@ from .scenarios import (
     Rollout,
     RunContext,
     Scenario,
+    SocialForceCrowd,
 )
 from .stats import cluster_bootstrap, mcnemar_exact, paired_difference
 from .summary import markdown_summary, summary_json

@@ -365,7 +365,7 @@ class Evaluation:
                 noise, forecast = getattr(s, "goal_noise", 0.0), getattr(s, "crowd_forecast", None)
                 notes.append(
                     f"scenario `{s.name}`: robot goal `{goal}`" + (f" (goal noise {noise} m)" if noise else "")
-                    + f", crowd forecast `{forecast}`" + (f", crowd `{getattr(s, 'crowd')}`" if hasattr(s, "crowd") else "")
+                    + f", crowd forecast `{forecast}`" + (f", crowd `{s.crowd}`" if hasattr(s, "crowd") else "")
                     + (" — ORACLE: the robot is told something recorded after t0 (ablation only)" if oracle else
                        " — no belief sees any position recorded after t0")
                 )

@@ -229,7 +229,7 @@ def goal_label(r: Row) -> str:
 
 def headline_table(rows: Sequence[Row], *, gsc: str, csc: str) -> str:
     head = (
-        f"| scenario | scene | subset | robot goal | episodes (pedestrians) | C_CSC % | C_GSC % | Δ C_CSC−C_GSC pts [95% CI] "
+        "| scenario | scene | subset | robot goal | episodes (pedestrians) | C_CSC % | C_GSC % | Δ C_CSC−C_GSC pts [95% CI] "
         "| McNemar p (b/c) | excess coll. CSC / GSC % | freeze CSC / GSC % | GSC stops % | μ CSC / GSC (m) "
         "| progress CSC / GSC (m) | both multimodal % |"
     )

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from typing import Any, Literal, Sequence
 
-import numpy as np
 import torch
 
 from ... import Arbiter, flatten_trajectory, unflatten_trajectory

@@ -101,7 +101,7 @@ class ObstacleForkScenario(Scenario):
         )
 
     def build(self, specs: Sequence[EpisodeSpec]) -> EpisodeBatch:
-        dtype, B, T = self.context.dtype, len(specs), self.horizon
+        dtype, B = self.context.dtype, len(specs)
         obst = torch.tensor([[0.0, self.distance / 2]], dtype=dtype).expand(B, 1, 2).clone()
         for i, sp in enumerate(specs):
             (seed,) = sp.ref
