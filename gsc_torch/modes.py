@@ -21,7 +21,7 @@ packages with AOTInductor, giving the eager result.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import torch
 
@@ -90,8 +90,8 @@ def _params(mu: torch.Tensor, tril: torch.Tensor, lw: torch.Tensor) -> _Params:
     return _Params(lw, mu=mu, prec=torch.cholesky_inverse(tril))
 
 
-def _map(fn, p: _Params) -> _Params:  # type: ignore[no-untyped-def]
-    return _Params(*(None if t is None else fn(t) for t in p))
+def _map(fn: Callable[[torch.Tensor], torch.Tensor], p: _Params) -> _Params:
+    return _Params(*(None if t is None else fn(t) for t in p))  # type: ignore[arg-type]  # lw is never None
 
 
 def _terms(x: torch.Tensor, p: _Params) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
@@ -105,13 +105,15 @@ def _terms(x: torch.Tensor, p: _Params) -> tuple[torch.Tensor, tuple[torch.Tenso
         q1, q2 = p11 * d1 + p12 * d2, p12 * d1 + p22 * d2
         return p.lw.unsqueeze(-2) - 0.5 * (d1 * q1 + d2 * q2).sum(-1), (q1, q2)
     assert p.mu is not None and p.prec is not None
-    diff = p.mu.unsqueeze(-4) - x.unsqueeze(-3)  # ... S K C n
-    q = (p.prec.unsqueeze(-5) @ diff.unsqueeze(-1)).squeeze(-1)  # ... S K C n
-    return p.lw.unsqueeze(-2) - 0.5 * (diff * q).sum((-1, -2)), (q,)
+    # starts as the columns of one right-hand side per component: no broadcast copy of prec
+    diff = p.mu.unsqueeze(-1) - x.movedim(-3, -1).unsqueeze(-4)  # ... K C n S
+    q = p.prec @ diff  # ... K C n S
+    maha = (diff * q).sum((-2, -3)).transpose(-1, -2)  # ... S K
+    return p.lw.unsqueeze(-2) - 0.5 * maha, (q.movedim(-1, -4),)  # q: ... S K C n
 
 
 def _step(x: torch.Tensor, p: _Params) -> torch.Tensor:
-    """One mean-shift step for ``x (... x S x C x n)``: ``x + A^{-1} Σ_k r_k Σ_k^{-1}(μ_k - x)``."""
+    """One mean-shift increment for ``x (... x S x C x n)``: ``A^{-1} Σ_k r_k Σ_k^{-1}(μ_k - x)``."""
     lp, q = _terms(x, p)
     r = _softmax(lp).unsqueeze(-1)  # ... S K 1
     if p.m1 is not None:
@@ -120,12 +122,14 @@ def _step(x: torch.Tensor, p: _Params) -> torch.Tensor:
         a11, a12, a22 = ((r * t.unsqueeze(-3)).sum(-2) for t in (p.p11, p.p12, p.p22))  # ... S C
         g1, g2 = (r * q1).sum(-2), (r * q2).sum(-2)
         det = a11 * a22 - a12 * a12
-        return x + torch.stack([a22 * g1 - a12 * g2, a11 * g2 - a12 * g1], -1) / det.unsqueeze(-1)
+        return torch.stack([a22 * g1 - a12 * g2, a11 * g2 - a12 * g1], -1) / det.unsqueeze(-1)
     assert p.prec is not None
-    A = (r[..., None, None] * p.prec.unsqueeze(-5)).sum(-4)  # ... S C n n
+    C, n = x.shape[-2], x.shape[-1]
+    w = r.squeeze(-1)  # ... S K: the responsibility sums as (batched) matrix products
+    A = (w @ p.prec.flatten(-3)).unflatten(-1, (C, n, n))  # ... S C n n
     g = (r.unsqueeze(-1) * q[0]).sum(-3)  # ... S C n
     LA, _ = torch.linalg.cholesky_ex(A)
-    return x + cholesky_solve(g.unsqueeze(-1), LA).squeeze(-1)
+    return cholesky_solve(g.unsqueeze(-1), LA).squeeze(-1)
 
 
 def _log_prob(x: torch.Tensor, p: _Params) -> torch.Tensor:
@@ -134,11 +138,9 @@ def _log_prob(x: torch.Tensor, p: _Params) -> torch.Tensor:
     return logsumexp(lp) - 0.5 * (x.shape[-1] * x.shape[-2]) * LOG_2PI
 
 
-def _moving(new: torch.Tensor, old: torch.Tensor, tol: float) -> torch.Tensor:
-    """``(... x S)`` bool: the point moved more than ``tol * (1 + |x|)`` (max norm, local frame)."""
-    d_new = new.detach()
-    step = (d_new - old.detach()).abs().amax((-1, -2))
-    return step > tol * (1.0 + d_new.abs().amax((-1, -2)))
+def _moving(new: torch.Tensor, step: torch.Tensor, tol: float) -> torch.Tensor:
+    """``(... x S)`` bool: the point moved by more than ``tol * (1 + |x|)`` (max norms, local frame)."""
+    return step.abs().amax((-1, -2)) > tol * (1.0 + new.abs().amax((-1, -2)))
 
 
 def find_modes(
@@ -187,14 +189,22 @@ def _mode_search(
     C, D = mixture.num_blocks, mixture.event_size
     n = D // C
     mu = mixture.loc_blocks
-    tril = mixture.block_scale_tril
-    p = _params(mu, tril, mixture.log_weights - block_half_log_det(tril))
+    if n == 2 and mixture._tril is None:  # closed-form 2x2 inverse and determinant, no factor
+        a, b1, b2, c = mixture.block_covariance.flatten(-2).unbind(-1)
+        b = 0.5 * (b1 + b2)
+        det = a * c - b * b  # ... K C
+        m1, m2 = mu.unbind(-1)
+        lw = mixture.log_weights - 0.5 * det.log().sum(-1)
+        p = _Params(lw, m1=m1, m2=m2, p11=c / det, p12=-b / det, p22=a / det)
+    else:
+        tril = mixture.block_scale_tril
+        p = _params(mu, tril, mixture.log_weights - block_half_log_det(tril))
     batch = mu.shape[:-3]
     x = mu if starts is None else starts.reshape(*starts.shape[:-1], C, n).expand(*batch, -1, C, n)
     S = x.shape[-3]
     traced = _is_tracing()
     if masked is None:
-        masked = traced or batch.numel() * S <= 64
+        masked = traced or batch.numel() * S <= 8  # a few points: masks beat gathers, stragglers cost little
     if traced:
         x, counts = _masked_while(x, p, max_iter, tol)
         it = max_iter
@@ -210,9 +220,10 @@ def _masked_loop(x: torch.Tensor, p: _Params, max_iter: int, tol: float) -> tupl
     counts = torch.zeros(x.shape[:-2], dtype=torch.int64, device=x.device)
     it = 0
     for it in range(1, max_iter + 1):
-        new = _step(x, p)
+        step = _step(x, p)
+        new = x + step
         counts = counts + active
-        moved = _moving(new, x, tol)
+        moved = _moving(new, step, tol)
         x = torch.where(active[..., None, None], new, x)
         active = active & moved
         if not bool(active.any()):
@@ -235,8 +246,9 @@ def _masked_while(x: torch.Tensor, p: _Params, max_iter: int, tol: float) -> tup
     def body(
         i: torch.Tensor, x: torch.Tensor, active: torch.Tensor, counts: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        new = _step(x, p)
-        moved = _moving(new, x, tol)
+        step = _step(x, p)
+        new = x + step
+        moved = _moving(new, step, tol)
         return i + 1, torch.where(active[..., None, None], new, x), active & moved, counts + active
 
     _, x, _, counts = while_loop(cond, body, (i0, x.clone(), active, counts))
@@ -258,9 +270,10 @@ def _active_set(x: torch.Tensor, p: _Params, max_iter: int, tol: float) -> tuple
     counts = torch.zeros(P * S, dtype=torch.int64, device=x.device)
     it = 0
     for it in range(1, max_iter + 1):
-        new = _step(xw, pw)
+        step = _step(xw, pw)
+        new = xw + step
         counts = counts.index_add(0, work, active.long())
-        moved = _moving(new, xw, tol).squeeze(-1)
+        moved = _moving(new, step, tol).squeeze(-1)
         xw = torch.where(active[:, None, None, None], new, xw)
         active = active & moved
         n_active = int(active.sum())
