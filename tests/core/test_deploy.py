@@ -69,11 +69,22 @@ def test_default_compiles_fullgraph():
         assert_same_result(compiled(h2, r2, hold2), arb(h2, r2, hold2), "compiled default")
 
 
-def test_default_exports_and_round_trips(tmp_path: Path):
-    h, r, hold = problems(0)
+def planar(seed: int) -> tuple[GaussianMixture, GaussianMixture, torch.Tensor]:
+    """D = 2 problems (the closed-form 2 x 2 paths), overlapping modes, one padded robot mode."""
+    torch.manual_seed(seed)
+    h, r = random_mixture((5,), K=3, D=2, dtype=torch.float32, spread=0.6), random_mixture((5,), K=3, D=2, dtype=torch.float32, spread=0.6)
+    logits = r.logits.clone()
+    logits[1, 2] = float("-inf")
+    r = GaussianMixture(logits, r.loc, covariance_matrix=r.covariance_matrix)
+    return h, r, torch.zeros(5, 2)
+
+
+@pytest.mark.parametrize("make", [problems, planar], ids=["fork", "planar"])
+def test_default_exports_and_round_trips(tmp_path: Path, make):
+    h, r, hold = make(0)
     arb = GSCArbiter()
     ep = torch.export.export(arb, (h, r, hold))
-    h2, r2, hold2 = problems(1)
+    h2, r2, hold2 = make(1)
     want = arb(h2, r2, hold2)
     assert_same_result(ep.module()(h2, r2, hold2), want, "exported default")
     torch.export.save(ep, tmp_path / "arbiter.pt2")
