@@ -6,7 +6,9 @@
 Every number comes from the runs' ``summary.json`` / ``bench.json`` (``benchmarks/bench_eval.py``
 writes both); the prose around the tables lives in ``benchmarks/readme_crowd.md``.
 """
-import json, subprocess, sys, re
+import json
+import subprocess
+import sys
 from pathlib import Path
 
 runs = dict(a.split("=") for a in sys.argv[1:])
