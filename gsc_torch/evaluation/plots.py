@@ -102,6 +102,11 @@ def plot_scene(batch: Any, rollouts: dict[str, Any], title: str, path: Path, gsc
         stop = bool(ro.stop[0])
         ax.plot(p[:, 0], p[:, 1], "-o", ms=2.5, color=_COLOURS[i % len(_COLOURS)], lw=2.2, zorder=5,
                 label=f"{name}" + (" (stop)" if stop else ""))
+    goals = batch.extra.get("robot_goals") if isinstance(getattr(batch, "extra", None), dict) else None
+    if isinstance(goals, torch.Tensor) and goals.dim() == 3:
+        g = goals[0][torch.isfinite(goals[0]).all(-1)]
+        if len(g):
+            ax.plot(g[:, 0], g[:, 1], "^", color="tab:red", ms=7, zorder=6, alpha=0.8, label="robot's (sub-)goals")
     ax.plot(*start, "ks", ms=7, zorder=6, label="start")
     ax.plot(*goal, "k*", ms=11, zorder=6, label="destination")
     # frame the episode: its paths and modes, plus a margin (the rest of the crowd is clipped)
