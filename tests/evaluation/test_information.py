@@ -152,3 +152,47 @@ def test_destinations_are_learned_only_from_tracks_that_ended_before_the_evaluat
     train = [_resampled(tr, 0.4) for tr in rec.tracks.values() if float(tr.t[-1]) < t_split]
     centres, _ = learn_destinations(train, num_destinations=scen.num_destinations)
     assert torch.equal(centres, scen.destinations["zara1"].centres)
+
+
+def test_gsc_eval_runs_on_a_csv_log(tmp_path, capsys):
+    """A user's own log (a CSV at 10 Hz in millimetres) through the CLI, no ETH/UCY folder needed."""
+    from gsc_torch.data import read_eth_ucy
+    from gsc_torch.evaluation.cli import main
+
+    root = write_plaza(tmp_path / "plaza", walkers=60)
+    rec = read_eth_ucy(root / "eth_ucy" / "processed" / "crowds_zara01.txt", seconds_per_frame=0.04)
+    lines = ["time,who,x_mm,y_mm"]
+    for aid, tr in rec.tracks.items():
+        for k in range(len(tr.t) - 1):
+            for f in (0.0, 0.25, 0.5, 0.75):
+                p = tr.xy[k] + f * (tr.xy[k + 1] - tr.xy[k])
+                lines.append(f"{tr.t[k] + f * 0.4:.4f},{aid},{1000 * p[0]:.3f},{1000 * p[1]:.3f}")
+    (tmp_path / "lab.csv").write_text("\n".join(lines) + "\n")
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(f"""
+run_dir: {tmp_path / 'run'}
+progress: false
+plots: false
+scenarios:
+  - class_path: gsc_torch.evaluation.CrowdReplayScenario
+    init_args:
+      logs:
+        - {{path: {tmp_path / 'lab.csv'}, unit_scale: 0.001, reader: {{columns: {{t: time, agent: who, x: x_mm, y: y_mm}}}}}}
+      stride: 6
+      max_episodes_per_scene: 10
+      human_model: {{class_path: gsc_torch.evaluation.ConstantTurnHumanModel}}
+      robot_model:
+        class_path: gsc_torch.models.RobotIntentModel
+        init_args:
+          planner: {{class_path: gsc_torch.models.HomotopyPlanner, init_args: {{num_candidates: 8, iterations: 10}}}}
+arbiters:
+  gsc: {{class_path: gsc_torch.GSCArbiter}}
+  csc: {{class_path: gsc_torch.MixtureLinearBlendArbiter}}
+""")
+    assert main(["--config", str(cfg)]) == 0
+    out = capsys.readouterr().out
+    assert "| crowd_replay | lab | all | destinations | 10 (" in out
+    bad = cfg.read_text().replace("unit_scale: 0.001", "unit_scale: 1.0")
+    (tmp_path / "bad.yaml").write_text(bad.replace(str(tmp_path / "run"), str(tmp_path / "run2")))
+    assert main(["--config", str(tmp_path / "bad.yaml")]) == 2
+    assert "lab.csv: the median walking speed" in capsys.readouterr().err

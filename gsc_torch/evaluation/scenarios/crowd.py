@@ -34,6 +34,7 @@ from ..beliefs import (
     recent_velocity,
     sub_goal,
 )
+from ...data.logs import LogSpec
 from .base import EpisodeBatch, EpisodeSpec, RunContext, Scenario, cat_mixtures, episode_seed, retime
 
 __all__ = ["CrowdReplayScenario", "DegradedTeleopScenario", "RobotGoal", "ROBOT_GOALS", "ORACLE_GOALS"]
@@ -134,6 +135,10 @@ class CrowdReplayScenario(Scenario):
 
     Args:
         scenes: ETH/UCY scene names (``eth``, ``hotel``, ``univ``, ``zara1``, ``zara2``, ...).
+        logs: your own recordings (:class:`~gsc_torch.data.logs.LogSpec`: path or glob, format,
+            units, reader settings), each its own scene, put on the ``dt`` grid (gaps up to
+            ``max_gap`` interpolated, longer ones split a track).
+        max_gap: the longest gap bridged when resampling ``logs`` (s; default ``2 dt``).
         human_model: ``predict(obs, horizon)`` model (see :mod:`gsc_torch.evaluation.intent`).
         robot_model: ``model(start, goal, obstacles, radii, crowd=...)`` model.
         obs_len, horizon, dt: window (annotations) and spacing (s).
@@ -166,10 +171,12 @@ class CrowdReplayScenario(Scenario):
 
     def __init__(
         self,
-        scenes: Sequence[str],
-        human_model: nn.Module,
-        robot_model: nn.Module,
+        scenes: Sequence[str] = (),
+        human_model: nn.Module | None = None,
+        robot_model: nn.Module | None = None,
         name: str | None = None,
+        logs: Sequence[LogSpec] | None = None,
+        max_gap: float | None = None,
         obs_len: int = 8,
         horizon: int = 12,
         dt: float = 0.4,
@@ -192,8 +199,10 @@ class CrowdReplayScenario(Scenario):
         max_robot_modes: int = 6,
     ) -> None:
         super().__init__(name)
-        if not scenes:
-            raise ValueError("scenes must name at least one ETH/UCY scene")
+        if not scenes and not logs:
+            raise ValueError("give scenes (ETH/UCY scene names) or logs (your own recordings), or both")
+        if human_model is None or robot_model is None:
+            raise ValueError("human_model and robot_model are required")
         if not hasattr(human_model, "predict"):
             raise TypeError(f"human_model {type(human_model).__name__} has no predict(obs, horizon) method")
         for k, v, lo in (("stride", stride, 1), ("obs_len", obs_len, 2), ("horizon", horizon, 1), ("robot_batch_size", robot_batch_size, 1),
@@ -220,6 +229,10 @@ class CrowdReplayScenario(Scenario):
             raise ValueError(f"min_speed must be >= 0, got {min_speed!r}")
         if not 0.0 <= min_destination_weight < 1.0:
             raise ValueError(f"min_destination_weight must lie in [0, 1), got {min_destination_weight!r}")
+        self.logs = [LogSpec(**x) if isinstance(x, dict) else x for x in (logs or [])]
+        if max_gap is not None and not (isinstance(max_gap, (int, float)) and max_gap > 0):
+            raise ValueError(f"max_gap must be a number of seconds > 0 or null, got {max_gap!r}")
+        self.max_gap = max_gap
         self.scenes = list(scenes)
         self.human_model, self.robot_model = human_model, robot_model
         self.obs_len, self.horizon, self.dt, self.stride = obs_len, horizon, dt, stride
@@ -240,21 +253,33 @@ class CrowdReplayScenario(Scenario):
     def setup(self, context: RunContext) -> None:
         super().setup(context)
         from ...data import data_root, extract_windows, load_scene  # the data layer
+        from ...data.logs import load_logs
+        from ...data.resample import warn_short
 
-        try:
-            root = data_root(context.data_root)
-        except FileNotFoundError as e:
-            where = f"data_root={context.data_root!r}" if context.data_root else "data_root: null (GSC_DATA_ROOT)"
-            raise FileNotFoundError(f"{where}: {e}") from None
+        root = None
+        if self.scenes:
+            try:
+                root = data_root(context.data_root)
+            except FileNotFoundError as e:
+                where = f"data_root={context.data_root!r}" if context.data_root else "data_root: null (GSC_DATA_ROOT)"
+                raise FileNotFoundError(f"{where}: {e}") from None
         self.tables: list[_SceneTable] = []
         self._windows: list[tuple[int, int, int, int]] = []  # (table, window, agent column, grid index of t0)
         self._by_scene: dict[str, list[int]] = {}
         self.destinations: dict[str, DestinationPrior] = {}
         L = self.obs_len + self.horizon + self._extra_future
-        for scene in self.scenes:
+        sources: list[tuple[str, list[Any]]] = [(scene, load_scene(scene, root)) for scene in self.scenes]
+        if self.logs:
+            for rec, _ in load_logs(self.logs, self.dt, max_gap=self.max_gap):
+                warn_short(rec, (L - 1) * self.dt)
+                sources.append((rec.name, [rec]))
+        self.scenes = [sc for sc, _ in sources]
+        if len(set(self.scenes)) != len(self.scenes):
+            raise ValueError(f"scene and recording names must be unique, got {self.scenes}")
+        for scene, recordings in sources:
             start = len(self._windows)
             train_tracks: list[np.ndarray] = []
-            for rec in load_scene(scene, root):
+            for rec in recordings:
                 w = extract_windows(rec, self.obs_len, self.horizon + self._extra_future, self.dt, stride=self.stride, dtype=torch.float64)
                 tab = _scene_table(rec, scene, self.dt, w)
                 ti = len(self.tables)
@@ -293,10 +318,15 @@ class CrowdReplayScenario(Scenario):
 
     def data_files(self) -> list[str]:
         """The recordings this scenario reads (for the run's fingerprint)."""
-        from ...data import data_root, scene_files
+        from ...data import SCENES, data_root, scene_files
+        from ...data.logs import expand_paths
 
-        root = data_root(self.context.data_root)
-        return [str(p) for scene in self.scenes for p in scene_files(scene, root)]
+        files = [str(p) for log in self.logs for p in expand_paths(log)]
+        eth = [sc for sc in self.scenes if sc in SCENES]
+        if eth:
+            root = data_root(self.context.data_root)
+            files += [str(p) for scene in eth for p in scene_files(scene, root)]
+        return files
 
     def _key_info(self, wi: int) -> tuple[str, dict[str, Any]]:
         ti, i, a, _ = self._windows[wi]

@@ -1,0 +1,103 @@
+"""A user's own recordings as data: a list of log specifications, read, scaled, checked, resampled.
+
+:class:`LogSpec` names one log file (or a glob) with its format and conventions; :func:`load_logs`
+reads every file through :func:`~gsc_torch.data.readers.read_log`, converts units
+(``unit_scale`` metres per file unit, ``time_scale`` seconds per file time unit), checks that
+people walk at human speeds (:func:`~gsc_torch.data.resample.check_walking_speeds`), and puts
+every track on the model's grid (:func:`~gsc_torch.data.resample.resample_recording`). In a
+config::
+
+    logs:
+      - {path: logs/lab_*.csv, unit_scale: 0.001, reader: {columns: {t: stamp, agent: id, x: px, y: py}}}
+      - {path: bags/wheelchair.db3, reader: {topic: /people}}
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .readers import read_log
+from .resample import ResampleSummary, check_walking_speeds, resample_recording
+from .tracks import Recording, Track
+
+__all__ = ["LogSpec", "load_logs", "expand_paths"]
+
+
+@dataclass
+class LogSpec:
+    """One log (or a glob of logs) and how to read it.
+
+    Attributes:
+        path: a file, a ROS bag folder, or a glob (``logs/*.csv``); relative to the working
+            directory.
+        format: ``auto`` or a reader name (``eth_ucy``, ``obsmat``, ``csv``, ``trajnetpp``, ``rosbag``).
+        name: the recording's name in records (default: the file stem); with a glob, a prefix.
+        unit_scale: metres per position unit of the file (0.001 for millimetres).
+        time_scale: seconds per time unit of the file (after the reader's own frame rate).
+        reader: keyword arguments of the reader (``columns``, ``seconds_per_frame``, ``topic``, ...).
+    """
+
+    path: str
+    format: str = "auto"
+    name: str | None = None
+    unit_scale: float = 1.0
+    time_scale: float = 1.0
+    reader: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for k in ("unit_scale", "time_scale"):
+            v = getattr(self, k)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+                raise ValueError(f"logs: {k} of {self.path!r} must be a positive finite number, got {v!r}")
+
+
+def expand_paths(spec: LogSpec) -> list[Path]:
+    """The files a :class:`LogSpec` names (its glob expanded, sorted)."""
+    if any(c in spec.path for c in "*?["):
+        found = sorted(Path(p) for p in glob.glob(os.path.expanduser(spec.path)))
+        if not found:
+            raise FileNotFoundError(f"logs: no file matches {spec.path!r}")
+        return found
+    p = Path(spec.path).expanduser()
+    if not p.exists():
+        raise FileNotFoundError(f"logs: {spec.path!r} not found")
+    return [p]
+
+
+def _scaled(rec: Recording, unit: float, time: float) -> Recording:
+    if unit == 1.0 and time == 1.0:
+        return rec
+    tracks = {a: Track(a, tr.t * time, tr.xy * unit) for a, tr in rec.tracks.items()}
+    return Recording(rec.name, rec.source, tracks, rows=rec.rows, ignored_columns=rec.ignored_columns,
+                     meta=dict(rec.meta, unit_scale=unit, time_scale=time))
+
+
+def load_logs(specs: list[LogSpec], dt: float, *, max_gap: float | None = None) -> list[tuple[Recording, ResampleSummary]]:
+    """Every log of ``specs`` on the grid ``k · dt``, with what resampling did to it.
+
+    Raises:
+        FileNotFoundError: a path or glob that matches nothing.
+        LogFormatError: a broken line (file, line and column named).
+        ValueError: speeds that are not human (a unit mistake), a bad setting.
+    """
+    out = []
+    names: set[str] = set()
+    for spec in specs:
+        for path in expand_paths(spec):
+            rec = read_log(path, spec.format, **spec.reader)
+            stem = path.stem if path.is_file() else path.name
+            name = spec.name if spec.name and len(expand_paths(spec)) == 1 else (f"{spec.name}/{stem}" if spec.name else stem)
+            if name in names:
+                raise ValueError(f"logs: two recordings are named {name!r}; give each spec a distinct name")
+            names.add(name)
+            rec = _scaled(rec, float(spec.unit_scale), float(spec.time_scale))
+            rec = Recording(name, rec.source, rec.tracks, rows=rec.rows, ignored_columns=rec.ignored_columns, meta=rec.meta)
+            check_walking_speeds(rec, where=str(path))
+            out.append(resample_recording(rec, dt, max_gap=max_gap))
+    return out
