@@ -1,7 +1,7 @@
 """Bring any recording onto the model's time grid: resample, split long gaps, sanity-check units.
 
 A log from a tracker at 10 Hz (or with jittery time stamps) has no windows at ``dt = 0.4 s``:
-:func:`~gsc_torch.data.windows.extract_windows` needs samples exactly ``dt`` apart. 
+:func:`~gsc_torch.data.windows.extract_windows` needs samples exactly ``dt`` apart.
 :func:`resample_recording` puts every track on one global grid ``k · dt`` (so agents share time
 stamps), interpolating linearly between samples no more than ``max_gap`` seconds apart; a longer
 gap splits the track (the later pieces are named ``<id>#2``, ``<id>#3``, ...), and what cannot

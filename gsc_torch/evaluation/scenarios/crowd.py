@@ -26,6 +26,7 @@ import torch
 from torch import nn
 
 from ... import GaussianMixture, flatten_trajectory, unflatten_trajectory
+from ...data.logs import LogSpec
 from ..beliefs import (
     DestinationPrior,
     destination_log_weights,
@@ -34,7 +35,6 @@ from ..beliefs import (
     recent_velocity,
     sub_goal,
 )
-from ...data.logs import LogSpec
 from .base import EpisodeBatch, EpisodeSpec, RunContext, Scenario, cat_mixtures, episode_seed, retime
 
 __all__ = ["CrowdReplayScenario", "DegradedTeleopScenario", "RobotGoal", "ROBOT_GOALS", "ORACLE_GOALS"]
