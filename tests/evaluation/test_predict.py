@@ -1,0 +1,61 @@
+"""gsc-predict: a trained model on a log; the file re-read equals the model's own predict."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from gsc_torch.data import extract_windows, read_eth_ucy
+from gsc_torch.data.logs import LogSpec, load_logs
+from gsc_torch.evaluation import HumanCheckpoint
+from gsc_torch.evaluation.predict import main, predict_log, read_predictions
+
+from .plaza import write_plaza
+
+REPO = Path(__file__).resolve().parents[2]
+MODEL = str(REPO / "checkpoints" / "human_loo_zara1.pt")
+
+
+@pytest.fixture(scope="module")
+def lab_csv(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("lab")
+    root = write_plaza(d, walkers=30)
+    rec = read_eth_ucy(root / "eth_ucy" / "processed" / "crowds_zara01.txt", seconds_per_frame=0.04)
+    rows = ["stamp,id,px,py"]
+    for aid, tr in rec.tracks.items():
+        for k in range(len(tr.t)):
+            rows.append(f"{tr.t[k]:.3f},{aid},{1000 * tr.xy[k, 0]:.2f},{1000 * tr.xy[k, 1]:.2f}")
+    path = d / "lab.csv"
+    path.write_text("\n".join(rows) + "\n")
+    return path
+
+
+def test_predictions_file_equals_the_models_predict(lab_csv, tmp_path):
+    out = tmp_path / "pred" / "lab.ndjson"
+    res = predict_log(MODEL, str(lab_csv), out=str(out), unit_scale=0.001, columns={"t": "stamp", "agent": "id", "x": "px", "y": "py"},
+                      stride=4, plot_agents=["10"])
+    recs = read_predictions(out)
+    assert res["windows"] == len(recs) > 20 and Path(res["plots"][0]).read_bytes()[:4] == b"\x89PNG"
+    (rec, _), = load_logs([LogSpec(str(lab_csv), unit_scale=0.001, reader={"columns": {"t": "stamp", "agent": "id", "x": "px", "y": "py"}})], 0.4)
+    w = extract_windows(rec, 8, 12, 0.4, stride=4, dtype=torch.float64)
+    gm = HumanCheckpoint(MODEL).predict(w.obs, horizon=12)
+    for i in (0, len(recs) // 2, len(recs) - 1):
+        r = recs[i]
+        assert (r["agent"], r["t0"]) == (w.agent_ids[i], round(float(w.t0[i]), 6))
+        keep = (gm.weights[i] > 0) & torch.isfinite(gm.logits[i])
+        assert np.allclose(r["weights"], gm.weights[i][keep].numpy(), atol=1e-12)
+        means = gm.loc[i][keep].reshape(-1, 2, 12).transpose(-1, -2)
+        assert np.allclose(r["means"], means.numpy(), atol=1e-12)
+        assert np.allclose(r["cov"], gm.block_covariance[i][keep].numpy(), atol=1e-12)
+        assert np.allclose(r["observed"], w.obs[i].numpy())
+
+
+def test_cli_one_line_errors(lab_csv, tmp_path, capsys):
+    assert main(["--model", MODEL, "--log", str(lab_csv), "--out", str(tmp_path / "p.ndjson"),
+                 "--columns", "{t: stamp, agent: id, x: px, y: py}"]) == 2  # millimetres read as metres
+    assert "median walking speed" in capsys.readouterr().err
+    assert main(["--model", MODEL, "--log", str(tmp_path / "none.csv")]) == 2
+    assert "not found" in capsys.readouterr().err
