@@ -97,8 +97,11 @@ class _Pairwise(NamedTuple):
     log_coefficient: torch.Tensor  # ... Kh Kr
     log_normalized: torch.Tensor  # ... Kh Kr
     mahalanobis: torch.Tensor  # ... Kh Kr
-    factor: torch.Tensor  # ... Kh Kr C n n, Cholesky of S = Σ_h + Σ_r
-    whitened: torch.Tensor  # ... Kh Kr C n, L^{-1} (μ_h - μ_r)
+    factor: torch.Tensor | None  # ... Kh Kr C n n, Cholesky of S = Σ_h + Σ_r (None: n = 2, see below)
+    whitened: torch.Tensor | None  # ... Kh Kr C n, L^{-1} (μ_h - μ_r)
+    # n = 2: the factor's entries l11, l21, l22 and the whitened residual z1, z2, each ... Kh Kr C
+    # (elementwise, structure of arrays; no 2 x 2 tensor is assembled for the pairs that are dropped)
+    parts: tuple[torch.Tensor, ...] | None = None
 
 
 def _pairwise(human: GaussianMixture, robot: GaussianMixture, coefficient: Coefficient) -> _Pairwise:
@@ -111,6 +114,16 @@ def _pairwise(human: GaussianMixture, robot: GaussianMixture, coefficient: Coeff
         raise ValueError(f"coefficient must be 'normalized' or 'paper', got {coefficient!r}")
     human, robot = _align(human, robot)
     D = human.event_size
+    if D // human.num_blocks == 2:
+        parts = _factor_2x2(human, robot)
+        if parts is not None:
+            l11, l21, l22, z1, z2 = parts
+            maha = (z1 * z1 + z2 * z2).sum(-1)
+            log_w = human.log_weights.unsqueeze(-1) + robot.log_weights.unsqueeze(-2)
+            log_pz = -0.5 * maha
+            log_norm = log_w + (log_pz - ((l11 * l22).log().sum(-1) + 0.5 * D * LOG_2PI))
+            log_coef = log_norm if coefficient == "normalized" else log_w + log_pz
+            return _Pairwise(human, robot, log_coef, log_norm, maha, None, None, parts)
     S = human.block_covariance.unsqueeze(-4) + robot.block_covariance.unsqueeze(-5)  # ... Kh Kr C n n
     L = psd_safe_cholesky(S, name="human + robot covariance", batch_ndim=len(human.batch_shape))
     diff = human.loc_blocks.unsqueeze(-3) - robot.loc_blocks.unsqueeze(-4)  # ... Kh Kr C n
@@ -121,6 +134,26 @@ def _pairwise(human: GaussianMixture, robot: GaussianMixture, coefficient: Coeff
     log_norm = log_w + (log_pz - (block_half_log_det(L) + 0.5 * D * LOG_2PI))
     log_coef = log_norm if coefficient == "normalized" else log_w + log_pz
     return _Pairwise(human, robot, log_coef, log_norm, maha, L, z)
+
+
+def _factor_2x2(human: GaussianMixture, robot: GaussianMixture) -> tuple[torch.Tensor, ...] | None:
+    """``S = Σ_h + Σ_r`` factorised and ``Δ`` whitened entrywise for 2 x 2 blocks; ``None`` where
+    some ``S`` is not numerically PD (eagerly), so the caller takes the jittered, diagnosed path."""
+    ha, hb1, hb2, hc = human.block_covariance.unsqueeze(-4).flatten(-2).unbind(-1)  # ... Kh 1 C
+    ra, rb1, rb2, rc = robot.block_covariance.unsqueeze(-5).flatten(-2).unbind(-1)  # ... 1 Kr C
+    a, c = ha + ra, hc + rc
+    # the off-diagonal as the mean of both triangles: gradients come out symmetric, as LAPACK's do
+    b = 0.5 * ((hb1 + hb2) + (rb1 + rb2))
+    l11 = a.sqrt()
+    l21 = b / l11
+    rest = c - l21 * l21
+    if not _is_tracing() and not bool((rest > 0).all()):
+        return None
+    l22 = rest.sqrt()
+    dx, dy = (human.loc_blocks.unsqueeze(-3) - robot.loc_blocks.unsqueeze(-4)).unbind(-1)  # ... Kh Kr C
+    z1 = dx / l11
+    z2 = (dy - l21 * z1) / l22
+    return l11, l21, l22, z1, z2
 
 
 def _take(t: torch.Tensor, index: torch.Tensor, event_dims: int) -> torch.Tensor:
@@ -149,9 +182,20 @@ def _blend(pw: _Pairwise, index: torch.Tensor | None = None) -> tuple[torch.Tens
     Kh, Kr = h.num_components, r.num_components
     C, D = h.num_blocks, h.event_size
     n = D // C
-    batch = pw.factor.shape[:-5]
-    L = pw.factor.flatten(-5, -4)  # ... Kh*Kr C n n (a view: factor is contiguous)
-    z = pw.whitened.flatten(-4, -3)
+    batch = pw.log_coefficient.shape[:-2]
+    if pw.parts is not None:  # n = 2: gather the kept pairs' entries, assemble only their factors
+        stacked = torch.stack(pw.parts, -1).flatten(-4, -3)  # ... Kh*Kr C 5 (the parts are full-sized)
+        if index is not None:
+            stacked = stacked.gather(-3, index[..., None, None].expand(*index.shape, C, 5))
+        l11, l21, l22, z1, z2 = stacked.unbind(-1)
+        L = torch.stack([l11, torch.zeros_like(l11), l21, l22], -1).unflatten(-1, (2, 2))
+        z = torch.stack([z1, z2], -1)
+    else:
+        assert pw.factor is not None and pw.whitened is not None
+        L = pw.factor.flatten(-5, -4)  # ... Kh*Kr C n n (a view: factor is contiguous)
+        z = pw.whitened.flatten(-4, -3)
+        if index is not None:
+            L, z = _take(L, index, 3), _take(z, index, 2)
     cov_h, cov_r, mu_r = h.block_covariance, r.block_covariance, r.loc_blocks
     if index is None:
         cov_h = cov_h.unsqueeze(-4).expand(*batch, Kh, Kr, C, n, n).flatten(-5, -4)
@@ -159,7 +203,6 @@ def _blend(pw: _Pairwise, index: torch.Tensor | None = None) -> tuple[torch.Tens
         mu_r = mu_r.unsqueeze(-4).expand(*batch, Kh, Kr, C, n).flatten(-4, -3)
     else:
         ih, ir = index // Kr, index % Kr
-        L, z = _take(L, index, 3), _take(z, index, 2)
         cov_h, cov_r, mu_r = _take(cov_h, ih, 3), _take(cov_r, ir, 3), _take(mu_r, ir, 2)
     shift = (cov_r @ solve_lower_t(L, z).unsqueeze(-1)).squeeze(-1)  # Σ_r S^{-1} Δ
     cov = cov_h @ cholesky_solve(cov_r, L)
