@@ -184,10 +184,14 @@ def _blend(pw: _Pairwise, index: torch.Tensor | None = None) -> tuple[torch.Tens
     n = D // C
     batch = pw.log_coefficient.shape[:-2]
     if pw.parts is not None:  # n = 2: gather the kept pairs' entries, assemble only their factors
-        stacked = torch.stack(pw.parts, -1).flatten(-4, -3)  # ... Kh*Kr C 5 (the parts are full-sized)
-        if index is not None:
-            stacked = stacked.gather(-3, index[..., None, None].expand(*index.shape, C, 5))
-        l11, l21, l22, z1, z2 = stacked.unbind(-1)
+        if index is not None and index.numel() * C > 4096:  # large: gather each part (no interleaving copy)
+            gi = index.unsqueeze(-1).expand(*index.shape, C)
+            l11, l21, l22, z1, z2 = (t.flatten(-3, -2).gather(-2, gi) for t in pw.parts)
+        else:  # small: one stack, one gather (fewer ops)
+            stacked = torch.stack(pw.parts, -1).flatten(-4, -3)  # ... Kh*Kr C 5 (the parts are full-sized)
+            if index is not None:
+                stacked = stacked.gather(-3, index[..., None, None].expand(*index.shape, C, 5))
+            l11, l21, l22, z1, z2 = stacked.unbind(-1)
         L = torch.stack([l11, torch.zeros_like(l11), l21, l22], -1).unflatten(-1, (2, 2))
         z = torch.stack([z1, z2], -1)
     else:
