@@ -27,8 +27,13 @@ def fork_problem(
     jitter: float = 0.3,
     dtype: torch.dtype = torch.float32,
     seed: int = 0,
+    origin: tuple[float, float] = (0.0, 0.0),
 ) -> tuple[GaussianMixture, GaussianMixture, torch.Tensor]:
     """Fig. 5: paths from (0, 0) to (0, 10) left / right of an obstacle at (0, 5).
+
+    ``origin`` translates the whole scene (built in float64, then cast to ``dtype``): e.g.
+    ``(5e5, 5.3e6)`` puts it at a UTM position, to check that float32 arbitration does not depend
+    on where the problem lies.
 
     Returns ``(human, robot, obstacle)`` with batch shape ``(batch,)``, ``K = 2``, ``D = 2 T``.
     """
@@ -36,6 +41,8 @@ def fork_problem(
     s = torch.linspace(0, 1, horizon + 1, dtype=torch.float64)[1:]
     bulge = 2.5 * torch.sin(torch.pi * s)
     paths = torch.stack([torch.stack([-bulge, 10 * s], -1), torch.stack([bulge, 10 * s], -1)])  # 2 T 2
+    shift = torch.tensor(origin, dtype=torch.float64)
+    paths = paths + shift
     t = torch.arange(1, horizon + 1, dtype=torch.float64)
     kern = 0.3 * torch.exp(-0.5 * (t[:, None] - t[None, :]) ** 2 / 9.0) * torch.sqrt(t[:, None] * t[None, :]) / horizon
     kern = kern + 1e-4 * torch.eye(horizon, dtype=torch.float64)
@@ -47,7 +54,7 @@ def fork_problem(
             w.log().to(dtype), (paths + noise).to(dtype), kern.expand(batch, 2, 2, horizon, horizon).to(dtype)
         )
 
-    return belief(human_weights), belief(robot_weights), torch.tensor([0.0, 5.0], dtype=dtype)
+    return belief(human_weights), belief(robot_weights), (torch.tensor([0.0, 5.0], dtype=torch.float64) + shift).to(dtype)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -45,10 +45,11 @@ def test_float32_far_from_origin_matches_float64_of_same_inputs(argmax, shift):
 @pytest.mark.parametrize("argmax", ["coefficient", "mode"])
 def test_fig5_fork_shifted_10km_gives_the_same_command_and_stop(argmax):
     """float32, 10 km from the origin: the command relative to the shift and the stop are unchanged."""
-    h, r, _ = fork_problem(128, dtype=torch.float64)
+    h, r, obstacle = fork_problem(128, dtype=torch.float32)
+    hf, rf, obstacle_far = fork_problem(128, dtype=torch.float32, origin=(1e4, 1e4))
+    assert torch.equal(obstacle_far, obstacle + 1e4)
     arb = GSCArbiter(argmax=argmax)
-    near = arb(h.to(torch.float32), r.to(torch.float32))
-    far = arb(shifted(h, 1e4, torch.float32), shifted(r, 1e4, torch.float32))
+    near, far = arb(h, r), arb(hf, rf)
     assert torch.equal(far.stop, near.stop) and torch.equal(far.pairs, near.pairs)
     err = (far.command.double() - 1e4 - near.command.double()).abs().max()
     # the shifted inputs are rounded to ulp(1e4) / 2 = 0.5 mm; the command may carry no more error than that
