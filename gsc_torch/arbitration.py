@@ -161,6 +161,9 @@ class GSCArbiter(Arbiter):
 
         Args:
             hold: ``(... x D)`` (broadcastable) command used where ``stop``; zeros if None.
+                Zeros mean "stay" only for commands relative to the platform; in a world or map
+                frame pass the current position (repeated over the horizon for a trajectory),
+                or zeros are a path to the frame's origin.
         """
         batch = _broadcast_batch(human, robot)
         if torch.compiler.is_compiling():
