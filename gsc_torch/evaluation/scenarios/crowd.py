@@ -510,10 +510,16 @@ class CrowdReplayScenario(Scenario):
         cov = part.block_covariance
         eye = torch.eye(cov.shape[-1], dtype=cov.dtype).expand(B * G, P, cov.shape[-3], -1, -1)
         full_cov = eye.clone()
-        logits[rows] = torch.log_softmax(part.logits, -1) + logw.flatten()[rows, None]
+        lse = torch.logsumexp(part.logits, -1, keepdim=True)
+        within = torch.where(torch.isfinite(lse), part.logits - lse, torch.full_like(part.logits, float("-inf")))
+        logits[rows] = within + logw.flatten()[rows, None]
         loc[rows] = part.loc
         full_cov[rows] = cov
         logits = logits.reshape(B, G * P)
+        empty = ~torch.isfinite(logits).any(-1)
+        if bool(empty.any()):
+            bad = specs[int(empty.nonzero()[0])].key
+            raise ValueError(f"robot_model returned no valid mode for episode {bad!r} (every class invalid)")
         # keep the max_robot_modes heaviest components (a stable sort: ties keep goal-major order)
         order = torch.sort(logits, dim=-1, descending=True, stable=True).indices
         K = max(1, min(self.max_robot_modes, int(torch.isfinite(logits).sum(-1).max())))
