@@ -163,12 +163,28 @@ def block_half_log_det(scale_tril: torch.Tensor) -> torch.Tensor:
     return scale_tril.diagonal(dim1=-2, dim2=-1).log().sum((-1, -2))
 
 
+def _small_rows(x: torch.Tensor) -> bool:
+    """Whether ATen's ``log_softmax`` is the fast choice: few rows, or long ones (on CPU its
+    kernel is several times slower than a few elementwise ops for many short rows)."""
+    return x.numel() <= 4096 or x.shape[-1] >= 8
+
+
 def logsumexp(x: torch.Tensor) -> torch.Tensor:
-    """``torch.logsumexp(x, -1)`` for rows with at least one finite entry, written out: five
-    elementwise ops instead of ATen's general kernel (several times slower for the few entries of
-    a mixture row)."""
+    """``torch.logsumexp(x, -1)`` for rows with at least one finite entry (what mixtures have),
+    by whichever of two exact forms dispatches faster for the shape (ATen's own kernel is slow
+    for the few entries of a mixture row)."""
+    m = x.amax(-1)
+    if _small_rows(x):
+        return m - torch.log_softmax(x, -1).amax(-1)  # max_i (x_i - lse) = m - lse
+    return (x - m.unsqueeze(-1)).exp().sum(-1).log() + m
+
+
+def log_softmax(x: torch.Tensor) -> torch.Tensor:
+    """``torch.log_softmax(x, -1)``, written out for many short rows (see :func:`logsumexp`)."""
+    if _small_rows(x):
+        return torch.log_softmax(x, -1)
     m = x.amax(-1, keepdim=True)
-    return (x - m).exp().sum(-1).log() + m.squeeze(-1)
+    return x - ((x - m).exp().sum(-1, keepdim=True).log() + m)
 
 
 LOG_2PI = math.log(2.0 * math.pi)

@@ -29,7 +29,7 @@ from torch.distributions import Categorical, MixtureSameFamily, MultivariateNorm
 
 from ._validation import check_finite, check_float, check_same_dtype_device, describe, first_index
 from .errors import InvalidMixtureError, NotPSDError
-from .linalg import LOG_2PI, block_half_log_det, block_mahalanobis, logsumexp, psd_safe_cholesky
+from .linalg import LOG_2PI, block_half_log_det, block_mahalanobis, log_softmax, psd_safe_cholesky
 
 __all__ = ["GaussianMixture", "flatten_trajectory", "unflatten_trajectory", "block_diag_blocks"]
 
@@ -247,7 +247,7 @@ class GaussianMixture:
     @property
     def log_weights(self) -> torch.Tensor:
         """``(... x K)`` normalised log weights (``log_softmax`` of :attr:`logits`)."""
-        return self._logits - logsumexp(self._logits).unsqueeze(-1)  # = log_softmax, faster for small K
+        return log_softmax(self._logits)
 
     @property
     def weights(self) -> torch.Tensor:
