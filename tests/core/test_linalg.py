@@ -42,3 +42,31 @@ def test_2x2_failures_fall_back_to_jitter_or_error():
     indefinite = torch.tensor([[[2.0, 0.0], [0.0, 2.0]], [[1.0, 2.0], [2.0, 1.0]]])
     with pytest.raises(NotPSDError, match=r"S is not positive definite at batch element \(1,\)"):
         psd_safe_cholesky(indefinite, name="S")
+
+
+@pytest.mark.parametrize("n", [2, 3])
+def test_triangular_solves_and_log_det_match_lapack(dtype, n):
+    from gsc_torch.linalg import block_half_log_det, solve_lower, solve_lower_t
+
+    A = random_spd((5, 2), n, dtype, cond=50.0)  # 5 problems x 2 blocks
+    L = psd_safe_cholesky(A)
+    b = torch.randn(5, 2, n, dtype=dtype)
+    ref_lower = torch.linalg.solve_triangular(L, b.unsqueeze(-1), upper=False).squeeze(-1)
+    ref_upper = torch.linalg.solve_triangular(L.mT, b.unsqueeze(-1), upper=True).squeeze(-1)
+    assert_close(solve_lower(L, b), ref_lower, "L^-1 b", scale=100)
+    assert_close(solve_lower_t(L, b), ref_upper, "L^-T b", scale=100)
+    assert_close(block_half_log_det(L), 0.5 * torch.logdet(A).sum(-1), "half log det of the blocks", scale=100)
+
+
+@pytest.mark.parametrize("shape", [(3, 4), (2000, 4), (600, 16)], ids=["few", "many-short", "many-long"])
+def test_logsumexp_and_log_softmax_match_aten(shape):
+    """Both dispatch branches (ATen log_softmax / written out), with -inf (padded) entries."""
+    from gsc_torch.linalg import log_softmax, logsumexp
+
+    x = torch.randn(*shape, dtype=torch.float64)
+    x[::3, 1] = float("-inf")
+    assert_close(logsumexp(x), torch.logsumexp(x, -1), "logsumexp")
+    got, want = log_softmax(x), torch.log_softmax(x, -1)
+    assert torch.equal(torch.isinf(got), torch.isinf(want))
+    fin = torch.isfinite(want)
+    assert_close(got[fin], want[fin], "log_softmax")
