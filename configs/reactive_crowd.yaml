@@ -17,7 +17,7 @@ scenarios:
       steps: 12
       lookahead: 1.0
       stride: 4
-      max_episodes_per_scene: 60
+      max_episodes_per_scene: 40
       robot_goal: destinations
       human_model:   # out of sample everywhere: each scene gets the model trained without it
         class_path: gsc_torch.evaluation.LeaveOneSceneOutHumanModel
