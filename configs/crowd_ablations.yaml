@@ -13,7 +13,7 @@ scenarios:
       name: goal_destinations
       scenes: [eth, hotel, univ, zara1, zara2]
       stride: 2
-      max_episodes_per_scene: 400
+      max_episodes_per_scene: 600
       crowd_forecast: constant_velocity
       robot_goal: destinations
       human_model:   # out of sample everywhere: each scene gets the model trained without it
@@ -38,7 +38,7 @@ scenarios:
       name: goal_destination_known
       scenes: [eth, hotel, univ, zara1, zara2]
       stride: 2
-      max_episodes_per_scene: 400
+      max_episodes_per_scene: 600
       crowd_forecast: constant_velocity
       robot_goal: destination_known
       human_model:   # out of sample everywhere: each scene gets the model trained without it
@@ -63,7 +63,7 @@ scenarios:
       name: goal_constant_velocity
       scenes: [eth, hotel, univ, zara1, zara2]
       stride: 2
-      max_episodes_per_scene: 400
+      max_episodes_per_scene: 600
       crowd_forecast: constant_velocity
       robot_goal: constant_velocity
       human_model:   # out of sample everywhere: each scene gets the model trained without it
@@ -88,7 +88,7 @@ scenarios:
       name: goal_recorded_future
       scenes: [eth, hotel, univ, zara1, zara2]
       stride: 2
-      max_episodes_per_scene: 400
+      max_episodes_per_scene: 600
       crowd_forecast: constant_velocity
       robot_goal: recorded_future
       human_model:   # out of sample everywhere: each scene gets the model trained without it
@@ -113,7 +113,7 @@ scenarios:
       name: goal_crowd_oracle
       scenes: [eth, hotel, univ, zara1, zara2]
       stride: 2
-      max_episodes_per_scene: 400
+      max_episodes_per_scene: 600
       crowd_forecast: recorded
       robot_goal: destinations
       human_model:   # out of sample everywhere: each scene gets the model trained without it
