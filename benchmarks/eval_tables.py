@@ -38,7 +38,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("runs", nargs="+", help="run folders")
     ap.add_argument("--pooled", action="store_true", help="only the pooled (or single-scene) row of each scenario")
     ap.add_argument("--subset", default=None, help="'all' or 'both multimodal' (default: both)")
+    ap.add_argument("--deviation", action="store_true",
+                    help="excess-collision rate by quartile of μ (distance to the human's path), per arbiter, from episodes.jsonl")
     args = ap.parse_args(argv)
+    if args.deviation:
+        return _deviation(args.runs)
     print("| scenario | scene | subset | robot goal | episodes (pedestrians) | C_CSC % | C_GSC % | Δ pts [95% CI] | p "
           "| excess coll. CSC / GSC % | freeze CSC / GSC % | GSC stops % | μ CSC / GSC (m) | both multimodal % |")
     print("|" + "---|" * 14)
@@ -56,6 +60,27 @@ def main(argv: list[str] | None = None) -> int:
             print(f"| {r['scenario']} | {r['scene']} | {r['subset']} | {goal} | {r['n']} ({r['pedestrians']}) | {_p(f['mean_a'])} "
                   f"| {_p(f['mean_b'])} | {_d(f)} | {_pv(f)} | {_p(x['mean_a'])} / {_p(x['mean_b'])} | {_p(z['mean_a'])} / {_p(z['mean_b'])} "
                   f"| {_p(r['gsc_stop'])} | {m['mean_a']:.2f} / {m['mean_b']:.2f} | {_p(r['both_multimodal'])} |")
+    return 0
+
+
+def _deviation(runs: list[str]) -> int:
+    """Against a replayed crowd, how collisions grow with the distance to the recorded path."""
+    print("| run | arbiter | excess collision % by quartile of μ (Q1 closest … Q4 farthest) | mean μ per quartile (m) |")
+    print("|---|---|---|---|")
+    for run in runs:
+        by: dict[str, list[tuple[float, bool]]] = {}
+        with open(Path(run) / "episodes.jsonl") as f:
+            for line in f:
+                r = json.loads(line)
+                if r["arbiter"] != "human_recorded" and r.get("mean_dist_human") is not None:
+                    by.setdefault(r["arbiter"], []).append((r["mean_dist_human"], bool(r["excess_collision"])))
+        for arb, xs in by.items():
+            xs.sort()
+            n = len(xs)
+            q = [xs[i * n // 4 : (i + 1) * n // 4] for i in range(4)]
+            rates = " / ".join(f"{100 * sum(c for _, c in b) / len(b):.1f}" for b in q)
+            mus = " / ".join(f"{sum(m for m, _ in b) / len(b):.2f}" for b in q)
+            print(f"| {Path(run).name} | {arb} | {rates} | {mus} |")
     return 0
 
 
