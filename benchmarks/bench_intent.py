@@ -3,10 +3,15 @@
 For each test scene (eth, hotel, univ, zara1, zara2) the model is trained with Lightning on the
 other scenes (plus zara3 and uni_examples) and evaluated on every window of the held-out scene:
 
-* ADE / FDE of the most likely mode, best-of-K ADE / FDE (K <= 5, the active modes), mean K,
-  NLL of the true future per step (``-log p(flattened future) / 12``, metres), and the
-  constant-velocity baseline (last two points) in the same run;
-* goal inference on eth and hotel against ``destinations.txt``: each window's true destination
+* for the model and two baselines on the same windows, a nearly-constant-velocity Kalman filter
+  (:class:`~gsc_torch.models.KalmanFilterCV`, its two noise parameters fitted on the training
+  scenes by maximum likelihood of the futures given the prefixes) and constant velocity (last
+  two points): ADE / FDE of the most likely mode, best-of-K ADE / FDE (K <= 5), NLL of the true
+  future per step (``-log p(flattened future) / 12``), and the per-step coverage of the 39 % and
+  86 % regions (1-sigma / 2-sigma masses of a 2-D Gaussian) of the most likely component ("ML")
+  and of the mixture's highest-density region ("mix", Monte Carlo), from
+  :mod:`gsc_torch.evaluation.calibration`; a reliability diagram (PNG, ``--plot``);
+* (``--goals``) goal inference on eth and hotel against ``destinations.txt``: each window's true destination
   is the listed destination nearest to where the pedestrian's track ends; the prediction is the
   top goal of the 8-step prefix, (a) with the destinations themselves as the goal set and (b) with
   goals learned by k-means from where that scene's tracks end (transductive), mapped to the
@@ -40,19 +45,25 @@ def _quiet() -> None:
         logging.getLogger(name).setLevel(logging.ERROR)
 
 
-def evaluate(model, obs: torch.Tensor, fut: torch.Tensor, chunk: int = 4096) -> dict[str, float]:
-    from gsc_torch.training import constant_velocity, mixture_metrics
+def evaluate(model, obs: torch.Tensor, fut: torch.Tensor, chunk: int = 2048, seed: int = 0) -> dict[str, torch.Tensor]:
+    """Per-window scores (:func:`~gsc_torch.evaluation.calibration.trajectory_scores`), concatenated."""
+    from gsc_torch.evaluation.calibration import trajectory_scores
 
+    g = torch.Generator().manual_seed(seed)
     acc: dict[str, list[torch.Tensor]] = {}
     with torch.no_grad():
         for i in range(0, obs.shape[0], chunk):
             o, f = obs[i : i + chunk], fut[i : i + chunk]
-            for k, v in mixture_metrics(model.predict(o, f.shape[1]), f).items():
+            for k, v in trajectory_scores(model.predict(o, f.shape[1]), f, generator=g).items():
                 acc.setdefault(k, []).append(v)
-            e = (constant_velocity(o, f.shape[1]) - f).norm(dim=-1)
-            acc.setdefault("cv_ade", []).append(e.mean(-1))
-            acc.setdefault("cv_fde", []).append(e[:, -1])
-    return {k: float(torch.cat(v).mean()) for k, v in acc.items()}
+    return {k: torch.cat(v) for k, v in acc.items()}
+
+
+def constant_velocity_scores(obs: torch.Tensor, fut: torch.Tensor) -> dict[str, torch.Tensor]:
+    from gsc_torch.training import constant_velocity
+
+    e = (constant_velocity(obs, fut.shape[1]) - fut).norm(dim=-1)
+    return {"ade": e.mean(-1), "fde": e[:, -1], "min_ade": e.mean(-1), "min_fde": e[:, -1]}
 
 
 def goal_inference(model, dm, scene: str, root) -> dict[str, float]:
@@ -114,12 +125,32 @@ def time_update(model, repeats: int = 2000) -> dict[str, float]:
     return {"update_us": 1e6 * statistics.median(times), "predict_us": 1e6 * statistics.median(full)}
 
 
+COLS = [("ade", "ADE", 7), ("fde", "FDE", 7), ("min_ade", "minADE", 8), ("min_fde", "minFDE", 8), ("nll", "NLL/st", 8),
+        ("ml_cov39", "ML39", 6), ("ml_cov86", "ML86", 6), ("mix_cov39", "mix39", 6), ("mix_cov86", "mix86", 6)]
+
+
+def _row(label: str, r: dict[str, float]) -> str:
+    cells = []
+    for key, _, w in COLS:
+        v = r.get(key)
+        if v is None:
+            cells.append(f"{'-':>{w}}")
+        elif key.startswith(("ml_", "mix_")):
+            cells.append(f"{100 * v:>{w}.1f}")
+        else:
+            cells.append(f"{v:>{w}.3f}")
+    return f"{label:<16}" + "".join(cells)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--data-root", default=None, help="folder holding eth_ucy/ (default: $GSC_DATA_ROOT)")
     p.add_argument("--scenes", nargs="+", default=["eth", "hotel", "univ", "zara1", "zara2"])
-    p.add_argument("--max-epochs", type=int, default=4, help="L-BFGS steps (epochs) per split")
+    p.add_argument("--max-epochs", type=int, default=1, help="L-BFGS steps (epochs) per split")
+    p.add_argument("--lbfgs-max-iter", type=int, default=100, help="L-BFGS iterations per step (mode stage)")
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: leave the default)")
+    p.add_argument("--plot", default="runs/bench_intent/reliability.png", help="reliability diagram PNG ('' = none)")
+    p.add_argument("--goals", action="store_true", help="also run goal inference on eth and hotel")
     args = p.parse_args(argv)
     _quiet()
     if args.threads:
@@ -133,37 +164,66 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 2
+    from gsc_torch.evaluation.calibration import reliability_curve, summarise_scores
+    from gsc_torch.models import KalmanFilterCV
     from gsc_torch.training import TrajectoryDataModule, fit_human_model
 
-    rows, goal_rows, model = [], {}, None
+    t_start = time.perf_counter()
+    table: dict[str, dict[str, dict[str, float]]] = {}
+    pooled: dict[str, list[torch.Tensor]] = {}
+    goal_rows, model, kf_params = {}, None, {}
     for scene in args.scenes:
         dm = TrajectoryDataModule(test_scene=scene, data_root=str(root))
         dm.setup("fit")
-        model, secs = fit_human_model(dm, max_epochs=args.max_epochs, trainer_kwargs=dict(enable_progress_bar=False))
-        r = evaluate(model, dm.test.obs, dm.test.fut)
-        r.update(scene=scene, n=len(dm.test), train_s=secs, train_n=len(dm.train))
-        rows.append(r)
-        if scene in ("eth", "hotel"):
+        model, secs = fit_human_model(
+            dm, max_epochs=args.max_epochs, lbfgs_max_iter=args.lbfgs_max_iter, trainer_kwargs=dict(enable_progress_bar=False)
+        )
+        sm = evaluate(model, dm.test.obs, dm.test.fut)
+        kf = KalmanFilterCV(dt=dm.dt)
+        t0 = time.perf_counter()
+        kf.fit(dm.train.obs, dm.train.fut)
+        kf_secs = time.perf_counter() - t0
+        kf_params[scene] = (float(kf.q.detach()), float(kf.r.detach()))
+        sk = evaluate(kf, dm.test.obs, dm.test.fut)
+        sc = constant_velocity_scores(dm.test.obs, dm.test.fut)
+        table[scene] = {
+            "model": {**summarise_scores(sm), "train_s": secs, "n": len(dm.test)},
+            "kalman": {**summarise_scores(sk), "train_s": kf_secs},
+            "cv": summarise_scores(sc),
+        }
+        for name, s_ in (("model mixture", sm["mix_level"]), ("model ML comp.", sm["ml_level"]), ("Kalman filter", sk["ml_level"])):
+            pooled.setdefault(name, []).append(s_.reshape(-1))
+        if args.goals and scene in ("eth", "hotel"):
             goal_rows[scene] = goal_inference(model, dm, scene, root)
-        print(f"... {scene}: trained on {len(dm.train)} windows in {secs:.1f} s", file=sys.stderr, flush=True)
+        print(f"... {scene}: {len(dm.train)} training windows, model {secs:.1f} s, Kalman filter {kf_secs:.1f} s", file=sys.stderr, flush=True)
 
-    cols = ["ade", "fde", "min_ade", "min_fde", "num_modes", "nll", "cv_ade", "cv_fde", "train_s"]
-    head = f"{'scene':<7}{'windows':>8}{'ADE':>7}{'FDE':>7}{'minADE':>8}{'minFDE':>8}{'K':>5}{'NLL/step':>9}{'CV ADE':>8}{'CV FDE':>8}{'train s':>8}"
-    print("\nHuman intent model, ETH/UCY leave-one-scene-out, obs 8 (3.2 s) -> 12 (4.8 s); metres")
-    print("ADE/FDE: most likely mode; minADE/minFDE: best of the K <= 5 active modes; CV: constant velocity")
+    print("\nHuman intent beliefs, ETH/UCY leave-one-scene-out (eth = eth/obsmat.txt), obs 8 (3.2 s) -> 12 (4.8 s); metres")
+    print("ADE/FDE: most likely mode; minADE/minFDE: best of the K <= 5 active modes; NLL/st: -log p(future) / 12;")
+    print("ML39/ML86: % of true positions (per step) inside the 39 % / 86 % ellipse of the most likely component;")
+    print("mix39/mix86: inside the mixture's 39 % / 86 % highest-density region (nominal 39.3 / 86.5)")
+    head = f"{'scene / belief':<16}" + "".join(f"{h:>{w}}" for _, h, w in COLS)
     print(head)
     print("-" * len(head))
-    for r in rows:
-        print(f"{r['scene']:<7}{r['n']:>8}" + "".join(f"{r[c]:>{w}.{2 if c == 'num_modes' else (1 if c == 'train_s' else 3)}f}" for c, w in zip(cols, (7, 7, 8, 8, 5, 9, 8, 8, 8))))
-    if len(rows) > 1:
-        avg = {c: sum(r[c] for r in rows) / len(rows) for c in cols}
+    names = {"model": "gsc_torch", "kalman": "Kalman filter", "cv": "const. velocity"}
+    for scene, rows in table.items():
+        for key, label in names.items():
+            print(_row(f"{scene} {label}" if key == "model" else f"  {label}", rows[key]))
+    if len(table) > 1:
         print("-" * len(head))
-        print(f"{'avg':<7}{sum(r['n'] for r in rows):>8}" + "".join(f"{avg[c]:>{w}.{2 if c == 'num_modes' else (1 if c == 'train_s' else 3)}f}" for c, w in zip(cols, (7, 7, 8, 8, 5, 9, 8, 8, 8))))
+        for key, label in names.items():
+            keys = set.intersection(*(set(r[key]) for r in table.values()))
+            avg = {k: sum(r[key][k] for r in table.values()) / len(table) for k in keys}
+            print(_row(f"avg {label}", avg))
+    print("\nKalman filter noise fitted per split (q m^2/s^3, r m^2): " + ", ".join(f"{s} {q:.4f}/{r:.2e}" for s, (q, r) in kf_params.items()))
+    print("model training s per split: " + ", ".join(f"{s} {r['model']['train_s']:.1f}" for s, r in table.items()))
+    if args.plot:
+        from gsc_torch.evaluation.calibration import plot_reliability
+
+        curves = {name: reliability_curve(torch.cat(v)) for name, v in pooled.items()}
+        out = plot_reliability(curves, args.plot, title="ETH/UCY leave-one-scene-out, per-step HDR coverage")
+        print(f"reliability diagram: {out}")
     if goal_rows:
         print("\nGoal inference from the 8-step prefix against destinations.txt (accuracy of the top goal)")
-        print("(given: goal set = destinations.txt; learned: k-means of the scene's track ends, mapped to the nearest")
-        print(" destination; prior: share of the most common destination; last columns: prediction with the")
-        print(" destinations as goal modes added to the egocentric modes)")
         print(f"{'scene':<7}{'G':>4}{'given':>8}{'learned':>9}{'prior':>8}{'p(fallback)':>13}{'ADE':>7}{'minADE':>8}{'NLL/step':>9}")
         for s, g in goal_rows.items():
             print(
@@ -176,7 +236,7 @@ def main(argv: list[str] | None = None) -> int:
             f"\nPer-step update (HumanIntentTracker, B=1, 4 goals, 8 obs, 12 ahead): median {t['update_us']:.0f} us; "
             f"full predict() for comparison: {t['predict_us']:.0f} us"
         )
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; wall {time.perf_counter() - t_start:.0f} s")
     return 0
 
 

@@ -7,9 +7,9 @@ seed_everything: 0
 trainer:
   accelerator: cpu
   devices: 1
-  max_epochs: 4
+  max_epochs: 1
   log_every_n_steps: 1
-  check_val_every_n_epoch: 4
+  check_val_every_n_epoch: 1
   num_sanity_val_steps: 0
   enable_progress_bar: true
   enable_model_summary: false
@@ -23,17 +23,18 @@ trainer:
       init_args:
         path: checkpoints/human_eth_ucy.pt
 model:
-  speed_edges: [0.3, 0.9]
-  modes_per_bin: 5
-  kernel: matern12
+  num_modes: 5
+  q: 0.03               # initial value; fitted (maximum likelihood of the futures) in setup
+  r_levels: [1.0e-06, 1.0e-04, 1.0e-03, 4.0e-03, 1.6e-02]
+  pos_var: 100.0
+  vel_var: 4.0
   max_modes: 5
   prune_threshold: 0.001
   min_speed: 0.2
   goal_blend_time: 1.5
-  noise_floor: 0.0001
-  num_goals: 6
+  num_goals: 0          # goal modes off: they did not help on leave-one-scene-out ETH/UCY
   goal_radius: 2.0
-  lbfgs_max_iter: 25
+  lbfgs_max_iter: 100
   kmeans_restarts: 3
   seed: 0
 data:

@@ -29,6 +29,7 @@ from .readers import (
     read_rosbag,
     read_trajnetpp,
 )
+from .synthetic import synthetic_walks
 from .tracks import LogFormatError, ReadSummary, Recording, Track
 from .windows import (
     TrajectoryWindows,
@@ -68,6 +69,8 @@ __all__ = [
     "load_groups",
     "load_homography",
     "obstacle_map",
+    # synthetic
+    "synthetic_walks",
     # windows
     "TrajectoryWindows",
     "WindowStats",

@@ -1,18 +1,21 @@
 """Plain-torch checkpoints of :class:`~gsc_torch.models.human.HumanIntentModel` (no Lightning).
 
+Version 2 holds the noise-adaptive GP mixture (intention offsets, kick variances, weight head);
+version-1 files (the speed-binned model) are refused with a :class:`CheckpointError`.
+
 The file is a ``torch.save`` of a plain dict, loadable with ``torch.load(weights_only=True)``::
 
     {
         "format": "gsc_torch.human_intent",
-        "version": 1,
+        "version": 2,
         "config": {...},                     # constructor arguments, plain values
         "state": {name: tensor, ...},        # the model's state_dict: learned tensors only
         "scene_goals": {scene: {"goals": (G x 2), "log_prior": (G,)}},
         "meta": {...},                       # free-form plain values (training scenes, ...)
     }
 
-Only learned parameters are stored (mode offsets, frequencies, kernel hyper-parameters, goal
-statistics, per-scene goals): never any recording. Loading::
+Only learned parameters are stored (mode offsets, kick variances, the weight head, the fixed
+noise-level grid, goal statistics and per-scene goals if any): never any recording. Loading::
 
     from gsc_torch.models import HumanIntentModel
     model = HumanIntentModel.from_checkpoint("checkpoints/human_eth_ucy.pt")
@@ -33,7 +36,7 @@ from .human import HumanIntentModel
 __all__ = ["CheckpointError", "save_checkpoint", "load_checkpoint", "checkpoint_dict", "model_from_dict", "FORMAT", "VERSION"]
 
 FORMAT = "gsc_torch.human_intent"
-VERSION = 1
+VERSION = 2
 
 
 class CheckpointError(ValueError):

@@ -1,7 +1,7 @@
 """Training the human intent model with Lightning (imports :mod:`gsc_torch.models` + lightning).
 
 * :class:`TrajectoryDataModule`: leave-one-scene-out ETH/UCY windows, full-batch shards per process.
-* :class:`HumanIntentLightningModule`: closed-form statistics + exact-MLL L-BFGS of the GP kernels.
+* :class:`HumanIntentLightningModule`: mode initialisation + full-batch L-BFGS on the mixture NLL of the futures.
 * :class:`ExportHumanModel`: writes the plain checkpoint (``human_model.pt``) when a fit ends.
 * :func:`main`: the ``gsc-train`` LightningCLI.
 

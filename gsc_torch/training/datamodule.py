@@ -35,7 +35,7 @@ from ..data import (
     leave_one_out,
     load_scene,
 )
-from ..models.human import synthetic_walks
+from ..data.synthetic import synthetic_walks
 
 __all__ = ["TrajectoryDataModule", "WindowSet", "BatchList"]
 

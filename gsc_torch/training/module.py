@@ -2,14 +2,14 @@
 
 Fitting happens in two parts:
 
-1. **Closed-form statistics** (:meth:`HumanIntentLightningModule.setup`, every rank on the full
-   training set, deterministic): the egocentric modes (k-means), their frequencies, the per-scene
-   goals (k-means of where the tracks end), the goal rate and the von Mises concentration.
-2. **Kernel hyper-parameters** (``training_step``): full-batch L-BFGS on the exact GP marginal
-   likelihood of the training residuals. Each process holds a shard of the windows; its loss is
-   ``-(shard MLL) * world_size / (global series x points)``, so the gradient that DDP averages
-   is exactly the full-batch gradient, and the value every rank hands to L-BFGS is the global
-   loss (all-reduced), so the line searches of all ranks agree.
+1. **Initialisation** (:meth:`HumanIntentLightningModule.setup`, every rank on the full training
+   set, deterministic): the intention offsets by k-means of the heading-frame residuals per unit
+   speed and their frequencies; scene goals and goal statistics only with ``num_goals > 0``.
+2. **Learned parameters** (``training_step``): full-batch L-BFGS on the exact mixture NLL of the
+   true futures given the prefixes (:func:`gsc_torch.models.human.mixture_nll`). Each process
+   holds a shard of the windows; its loss is ``(shard NLL) * world_size / (global windows x
+   steps)``, so the gradient that DDP averages is exactly the full-batch gradient, and the value
+   every rank hands to L-BFGS is the global loss (all-reduced), so the line searches agree.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import lightning.pytorch as pl
 import torch
 
 from ..mixture import GaussianMixture
-from ..models.human import HumanIntentModel
+from ..models.human import HumanIntentModel, TrainingStatistics, fit_base_noise, init_modes, mixture_nll, precompute
 
 __all__ = ["HumanIntentLightningModule", "mixture_metrics", "constant_velocity", "fit_human_model"]
 
@@ -64,12 +64,13 @@ class HumanIntentLightningModule(pl.LightningModule):
     """Fits a :class:`HumanIntentModel` on a :class:`~gsc_torch.training.TrajectoryDataModule`.
 
     Args:
-        obs_len, pred_len, dt, speed_edges, modes_per_bin, kernel, max_modes, prune_threshold,
-        min_speed, goal_blend_time, noise_floor: passed to :class:`HumanIntentModel`.
-        num_goals: goals learned per training scene (k-means of track endpoints).
+        obs_len, pred_len, dt, num_modes, q, r_levels, pos_var, vel_var, max_modes,
+        prune_threshold, min_speed, goal_blend_time: passed to :class:`HumanIntentModel`.
+        num_goals: goals learned per training scene (k-means of track endpoints); 0 = none (default:
+            goal modes did not help on leave-one-scene-out ETH/UCY).
         goal_radius: a track "ends at" a goal if its last position is within this distance (m).
         lbfgs_max_iter: L-BFGS iterations per optimizer step (one step per epoch).
-        kmeans_restarts: k-means restarts per speed bin.
+        kmeans_restarts: k-means restarts of the mode initialisation.
         seed: seed of the k-means generators.
     """
 
@@ -78,47 +79,53 @@ class HumanIntentLightningModule(pl.LightningModule):
         obs_len: int = 8,
         pred_len: int = 12,
         dt: float = 0.4,
-        speed_edges: Sequence[float] = (0.3, 0.9),
-        modes_per_bin: int = 5,
-        kernel: str = "matern12",
+        num_modes: int = 5,
+        q: float = 0.03,
+        r_levels: Sequence[float] = (1e-6, 1e-4, 1e-3, 4e-3, 1.6e-2),
+        pos_var: float = 100.0,
+        vel_var: float = 4.0,
         max_modes: int = 5,
         prune_threshold: float = 1e-3,
         min_speed: float = 0.2,
         goal_blend_time: float = 1.5,
-        noise_floor: float = 1e-4,
-        num_goals: int = 6,
+        num_goals: int = 0,
         goal_radius: float = 2.0,
-        lbfgs_max_iter: int = 25,
+        lbfgs_max_iter: int = 100,
         kmeans_restarts: int = 3,
         seed: int = 0,
     ) -> None:
         super().__init__()
-        speed_edges = [float(e) for e in speed_edges]
+        r_levels = [float(x) for x in r_levels]
         self.save_hyperparameters()
         self.model = HumanIntentModel(
             obs_len=obs_len,
             pred_len=pred_len,
             dt=dt,
-            speed_edges=speed_edges,
-            modes_per_bin=modes_per_bin,
-            kernel=kernel,
+            num_modes=num_modes,
+            q=q,
+            r_levels=r_levels,
+            pos_var=pos_var,
+            vel_var=vel_var,
             max_modes=max_modes,
             prune_threshold=prune_threshold,
             min_speed=min_speed,
             goal_blend_time=goal_blend_time,
-            noise_floor=noise_floor,
         )
-        self._stats: tuple[int, tuple[int, ...], torch.Tensor, torch.Tensor] | None = None
+        self._stats: tuple[int, tuple[int, ...], TrainingStatistics] | None = None
         self.fit_seconds: float = 0.0
         self._fit_start = 0.0
 
     # ------------------------------------------------------------------ closed-form part
     def fit_statistics(self, datamodule: Any) -> None:
-        """Modes, frequencies, scene goals, goal rate and kappa from ``datamodule.train``."""
+        """``q`` of the base GP, mode initialisation (k-means) and, with ``num_goals > 0``, scene goals, goal rate and kappa."""
         hp = self.hparams
         train = datamodule.train
-        g = torch.Generator().manual_seed(int(hp.seed))
-        self.model.fit_modes(train.obs, train.fut, generator=g, restarts=int(hp.kmeans_restarts))
+        fit_base_noise(self.model, train.obs, train.fut)
+        stats = precompute(self.model, train.obs, train.fut)
+        init_modes(self.model, stats, torch.Generator().manual_seed(int(hp.seed)), restarts=int(hp.kmeans_restarts))
+        self.model.fitted.fill_(True)  # learned from data from here on (the export callback may run before on_fit_end)
+        if int(hp.num_goals) <= 0:
+            return
         goal_xy = torch.full_like(train.track_end, float("nan"))
         for si, scene in enumerate(train.scenes):
             ends = datamodule.scene_endpoints.get(scene)
@@ -129,8 +136,7 @@ class HumanIntentLightningModule(pl.LightningModule):
             )
             sel = train.scene == si
             te = train.track_end[sel]
-            d = torch.cdist(te, goals)
-            near = d.min(-1)
+            near = torch.cdist(te, goals).min(-1)
             hit = torch.isfinite(te).all(-1) & (near.values <= float(hp.goal_radius))
             gx = goals[near.indices]
             goal_xy[sel] = torch.where(hit[:, None], gx, torch.full_like(gx, float("nan")))
@@ -148,21 +154,21 @@ class HumanIntentLightningModule(pl.LightningModule):
 
     def on_fit_end(self) -> None:
         self.fit_seconds = time.perf_counter() - self._fit_start
+        self.model.fitted.fill_(True)
 
-    # ------------------------------------------------------------------ GP hyper-parameters
-    def _batch_stats(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+    # ------------------------------------------------------------------ learned parameters
+    def _batch_stats(self, batch: dict[str, torch.Tensor]) -> TrainingStatistics:
         obs = batch["obs"]
         key = (obs.data_ptr(), tuple(obs.shape))
         if self._stats is None or (self._stats[0], self._stats[1]) != key:
-            S, c = self.model.residual_statistics(obs, batch["fut"])
-            self._stats = (key[0], key[1], S, c)
-        return self._stats[2], self._stats[3]
+            self._stats = (key[0], key[1], precompute(self.model, obs, batch["fut"]))
+        return self._stats[2]
 
     def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
-        S, c = self._batch_stats(batch)
+        stats = self._batch_stats(batch)
         world = max(1, int(self.trainer.world_size))
-        denom = 2.0 * float(batch["num_windows"]) * S.shape[-1]
-        local = -self.model.marginal_log_likelihood(S, c).sum() * (world / denom)
+        denom = float(batch["num_windows"]) * batch["fut"].shape[1]
+        local = mixture_nll(self.model, stats).sum() * (world / denom)
         if world > 1:
             total = self.trainer.strategy.reduce(local.detach().clone(), reduce_op="mean")
             loss = local + (total - local).detach()
@@ -173,7 +179,7 @@ class HumanIntentLightningModule(pl.LightningModule):
 
     def configure_optimizers(self) -> torch.optim.Optimizer:
         return torch.optim.LBFGS(
-            self.model.parameters(), lr=1.0, max_iter=int(self.hparams.lbfgs_max_iter), line_search_fn="strong_wolfe"
+            self.model.mode_parameters(), lr=1.0, max_iter=int(self.hparams.lbfgs_max_iter), line_search_fn="strong_wolfe"
         )
 
     # ------------------------------------------------------------------ evaluation

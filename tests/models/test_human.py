@@ -1,4 +1,4 @@
-"""Tests of the human intent model (GP mixture), its online tracker and its plain checkpoints."""
+"""Tests of the human intent model (noise-adaptive GP mixture), its fitting, online tracker and checkpoints."""
 
 from __future__ import annotations
 
@@ -16,10 +16,10 @@ from gsc_torch.models import (  # imports gpytorch quietly (see gsc_torch.models
     kmeans,
     load_checkpoint,
     save_checkpoint,
+    integrated_wiener_covariance,
     synthetic_walks,
 )
-
-import gpytorch  # noqa: E402  (after gsc_torch.models)
+from gsc_torch.models.human import init_modes, mixture_nll, precompute
 
 REPO = Path(__file__).resolve().parents[2]
 SHIPPED = REPO / "checkpoints" / "human_eth_ucy.pt"
@@ -33,88 +33,107 @@ def fitted() -> HumanIntentModel:
     return m
 
 
-def _randomise(m: HumanIntentModel, seed: int = 0) -> HumanIntentModel:
-    g = torch.Generator().manual_seed(seed)
-    M = m.num_modes
-    with torch.no_grad():
-        m.covar_module.base_kernel.lengthscale = (0.5 + 3 * torch.rand(M, generator=g, dtype=torch.float64)).reshape(M, 1, 1)
-        m.covar_module.outputscale = 0.1 + torch.rand(M, generator=g, dtype=torch.float64)
-        m.likelihood.noise = (0.01 + 0.05 * torch.rand(M, generator=g, dtype=torch.float64)).reshape(M, 1)
-    return m
-
-
 def _walker(speed: float, heading: float, n: int = 8, start=(0.0, 0.0), dt: float = 0.4) -> torch.Tensor:
     t = torch.arange(n, dtype=torch.float64) * dt
     d = torch.tensor([math.cos(heading), math.sin(heading)], dtype=torch.float64)
     return (torch.tensor(start, dtype=torch.float64) + speed * t[:, None] * d)[None]
 
 
-@pytest.mark.parametrize("kernel", ["matern12", "matern52", "rbf"])
-def test_condition_matches_dense_gaussian_conditioning(kernel: str) -> None:
-    m = _randomise(HumanIntentModel(kernel=kernel), seed=3)
-    B, To, T = 4, 8, 12
-    g = torch.Generator().manual_seed(0)
-    resid = torch.randn(B, To, 2, generator=g, dtype=torch.float64)
-    valid = torch.ones(B, To, dtype=torch.bool)
-    valid[1, 2] = valid[1, 5] = False
-    valid[2, -1] = False
-    valid[3, :6] = False
-    idx = torch.randint(m.num_modes, (B, 3), generator=g)
+def _dense_level(m: HumanIntentModel, j: int, o: torch.Tensor, T: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, float]:
+    """Dense GP regression of one agent under level j: future mean, covariance (+ r), velocity, evidence."""
+    To = o.shape[0]
     tau_o, tau_f = m.obs_times(To), m.future_times(T)
-    mean, cov = m.condition(tau_o, tau_f, torch.where(valid[..., None], resid, torch.nan), valid, idx)
-    hp = m.hyperparameters()
-    nu = {"matern12": 0.5, "matern52": 2.5, "rbf": None}[kernel]
-    t = torch.cat([tau_o, tau_f])
-    for b in range(B):
-        for j in range(3):
-            k = int(idx[b, j])
-            d = (t[:, None] - t[None, :]).abs() / hp["lengthscale"][k]
-            if nu == 0.5:
-                C = torch.exp(-d)
-            elif nu == 2.5:
-                C = (1 + math.sqrt(5) * d + 5 / 3 * d**2) * torch.exp(-math.sqrt(5) * d)
-            else:
-                C = torch.exp(-0.5 * d**2)
-            S = hp["outputscale"][k] * C + hp["noise"][k] * torch.eye(To + T, dtype=torch.float64)
-            o = torch.nonzero(valid[b]).flatten()
-            f = torch.arange(To, To + T)
-            Soo, Sfo, Sff = S[o][:, o], S[f][:, o], S[f][:, f]
-            mu = Sfo @ torch.linalg.solve(Soo, resid[b, o])
-            Sig = Sff - Sfo @ torch.linalg.solve(Soo, Sfo.T)
-            torch.testing.assert_close(mean[b, j], mu, rtol=1e-7, atol=1e-9)
-            torch.testing.assert_close(cov[b, j], Sig, rtol=1e-7, atol=1e-9)
+    q, r = float(m.level_q[j].detach()), float(m.level_r[j])
+    ok = ~torch.isnan(o).any(-1)
+    t_o = tau_o[ok]
+    ref = o[ok][0]
+    Koo = integrated_wiener_covariance(t_o, t_o, q, m.pos_var, m.vel_var, tau_o[0]) + r * torch.eye(len(t_o), dtype=torch.float64)
+    Kfo = integrated_wiener_covariance(tau_f, t_o, q, m.pos_var, m.vel_var, tau_o[0])
+    Kff = integrated_wiener_covariance(tau_f, tau_f, q, m.pos_var, m.vel_var, tau_o[0])
+    # Cov(velocity at 0, position at s) by a central finite difference of the kernel in its first argument
+    h = 1e-5
+    kp = integrated_wiener_covariance(torch.tensor([h], dtype=torch.float64), t_o, q, m.pos_var, m.vel_var, tau_o[0])
+    km = integrated_wiener_covariance(torch.tensor([-h], dtype=torch.float64), t_o, q, m.pos_var, m.vel_var, tau_o[0])
+    kvo = ((kp - km) / (2 * h))[0]
+    z = o[ok] - ref
+    mean = ref + Kfo @ torch.linalg.solve(Koo, z)
+    cov = Kff - Kfo @ torch.linalg.solve(Koo, Kfo.T) + r * torch.eye(T, dtype=torch.float64)
+    vel = kvo @ torch.linalg.solve(Koo, z)
+    mvn = torch.distributions.MultivariateNormal(torch.zeros(len(t_o), dtype=torch.float64), Koo)
+    ev = float(mvn.log_prob(z[:, 0]) + mvn.log_prob(z[:, 1]))
+    return mean, cov, vel, ev
 
 
-def test_marginal_likelihood_matches_gpytorch_exact_mll() -> None:
-    m = _randomise(HumanIntentModel(speed_edges=[0.5], modes_per_bin=2), seed=5)
-    M, n = m.num_modes, m.obs_len + m.pred_len
-    g = torch.Generator().manual_seed(2)
-    series = [torch.randn(c, n, generator=g, dtype=torch.float64) for c in (3, 1, 4, 2)]
-    S = torch.stack([r.T @ r for r in series])
-    counts = torch.tensor([float(len(r)) for r in series], dtype=torch.float64)
-    ours = m.marginal_log_likelihood(S, counts)
+def test_level_conditioning_matches_dense_gp_regression() -> None:
+    m = HumanIntentModel(q=0.05, r_levels=(1e-4, 4e-3))
+    g = torch.Generator().manual_seed(0)
+    B, To, T = 4, 8, 6
+    t = m.obs_times(To)[:, None]
+    obs = torch.randn(B, 1, 2, generator=g, dtype=torch.float64) + t * torch.randn(B, 1, 2, generator=g, dtype=torch.float64)
+    obs = obs + 0.05 * torch.randn(B, To, 2, generator=g, dtype=torch.float64)
+    obs[1, 2] = obs[1, 5] = float("nan")
+    obs[2, -1] = float("nan")
+    obs[3, :5] = float("nan")
+    for batch in (obs, obs[:1]):  # masked path and the cached fully observed path
+        with torch.no_grad():
+            mean, cov, vel, ll, _ = m.condition(batch, T)
+        for b in range(batch.shape[0]):
+            evs = []
+            for j in range(m.num_levels):
+                mu, C, v, ev = _dense_level(m, j, batch[b], T)
+                torch.testing.assert_close(mean[b, j], mu, rtol=0, atol=1e-8)
+                torch.testing.assert_close(cov[b, j], C, rtol=0, atol=1e-8)
+                torch.testing.assert_close(vel[b, j], v, rtol=0, atol=1e-5)
+                evs.append(ev)
+            # evidence up to a constant shared by the levels
+            ref = torch.tensor(evs, dtype=torch.float64)
+            torch.testing.assert_close(ll[b] - ll[b, 0], ref - ref[0], rtol=0, atol=1e-7)
 
-    t = torch.cat([m.obs_times(m.obs_len), m.future_times(m.pred_len)])[:, None]
 
-    class GP(gpytorch.models.ExactGP):
-        def __init__(self, x: torch.Tensor, y: torch.Tensor) -> None:
-            super().__init__(x, y, m.likelihood)
-            self.mean_module = gpytorch.means.ZeroMean(batch_shape=torch.Size([M]))
-            self.covar_module = m.covar_module
+def test_base_is_the_moment_matched_level_posterior() -> None:
+    m = HumanIntentModel(q=0.05, r_levels=(1e-4, 4e-3))
+    obs, _ = synthetic_walks(3, generator=torch.Generator().manual_seed(2))
+    T = 5
+    with torch.no_grad():
+        b = m.base(obs, T)
+        mean, cov, _, ll, _ = m.condition(obs, T)
+    w = torch.softmax(ll, -1)
+    for i in range(3):
+        mu = (w[i, :, None, None] * mean[i]).sum(0)
+        torch.testing.assert_close(b.mean[i], mu)
+        for c in range(2):
+            second = sum(float(w[i, j]) * (cov[i, j] + torch.outer(mean[i, j, :, c], mean[i, j, :, c])) for j in range(m.num_levels))
+            torch.testing.assert_close(b.cov[i, c], second - torch.outer(mu[:, c], mu[:, c]), rtol=1e-9, atol=1e-10)
+    torch.testing.assert_close(b.level_log_post.exp().sum(-1), torch.ones(3, dtype=torch.float64))
 
-        def forward(self, x: torch.Tensor) -> gpytorch.distributions.MultivariateNormal:
-            return gpytorch.distributions.MultivariateNormal(self.mean_module(x), self.covar_module(x))
 
-    ref = torch.zeros(M, dtype=torch.float64)
-    x = t.expand(M, n, 1)
-    for i in range(max(len(r) for r in series)):
-        y = torch.stack([r[min(i, len(r) - 1)] for r in series])
-        use = torch.tensor([i < len(r) for r in series])
-        gp = GP(x, y)
-        gp.train()
-        mll = gpytorch.mlls.ExactMarginalLogLikelihood(m.likelihood, gp)
-        ref = ref + torch.where(use, mll(gp(x), y) * n, torch.zeros(()))
-    torch.testing.assert_close(ours, ref.detach(), rtol=1e-9, atol=1e-8)
+def test_training_nll_equals_mixture_log_density(fitted: HumanIntentModel) -> None:
+    obs, fut = synthetic_walks(40, generator=torch.Generator().manual_seed(8))
+    full = HumanIntentModel(**{**fitted.config(), "prune_threshold": 0.0})
+    full.load_state_dict(fitted.state_dict())
+    stats = precompute(full, obs, fut)
+    with torch.no_grad():
+        nll = mixture_nll(full, stats)
+    gm = full.predict(obs)
+    flat = torch.cat([fut[..., 0], fut[..., 1]], -1)
+    torch.testing.assert_close(nll, -gm.log_prob(flat), rtol=1e-9, atol=1e-8)
+
+
+def test_fit_lowers_the_nll_and_is_deterministic() -> None:
+    obs, fut = synthetic_walks(600, generator=torch.Generator().manual_seed(4))
+    a, b = HumanIntentModel(), HumanIntentModel()
+    la = a.fit(obs, fut, max_iter=15)
+    lb = b.fit(obs, fut, max_iter=15)
+    assert la == lb and la[-1] < la[0]
+    for k, v in a.state_dict().items():
+        assert torch.equal(v, b.state_dict()[k]), k
+    # mode 0 starts at the median heading-frame residual per unit speed
+    c = HumanIntentModel()
+    st = precompute(c, obs, fut)
+    init_modes(c, st)
+    mv = st.speed > c.min_speed
+    x = (st.heading_resid[mv] / st.speed[mv, None, None]).reshape(int(mv.sum()), -1)
+    torch.testing.assert_close(c.offsets[0].detach().reshape(-1), x.median(0).values)
 
 
 def test_weights_normalised_and_padded_modes_are_neg_inf(fitted: HumanIntentModel) -> None:
@@ -150,8 +169,8 @@ def test_straight_walker_top_mode_is_its_goal(fitted: HumanIntentModel) -> None:
     top = int(gm.logits[0].argmax())
     mean = gm.loc[0, top].reshape(2, -1).T  # T x 2
     # the top component is the goal-directed mode towards (15, 0): straight along +x at the walking speed
-    torch.testing.assert_close(mean[:, 1], torch.zeros(12, dtype=mean.dtype), atol=1e-6, rtol=0)
-    torch.testing.assert_close(mean[:, 0], 3.64 + 1.3 * 0.4 * torch.arange(1, 13, dtype=mean.dtype), atol=1e-6, rtol=0)
+    torch.testing.assert_close(mean[:, 1], torch.zeros(12, dtype=mean.dtype), atol=1e-3, rtol=0)
+    torch.testing.assert_close(mean[:, 0], 3.64 + 1.3 * 0.4 * torch.arange(1, 13, dtype=mean.dtype), atol=1e-3, rtol=0)
     # walking towards the goal at (-10, 3) instead makes that one the top mode
     obs2 = _walker(1.3, math.atan2(3.0, -10.0))
     assert int(fitted.goal_log_posterior(obs2, goals)[0, :3].argmax()) == 2
@@ -193,18 +212,6 @@ def test_dtype_horizon_and_batch(fitted: HumanIntentModel) -> None:
     torch.testing.assert_close(fitted.predict(obs[2:3]).loc, gm64.loc[2:3])
 
 
-def test_fit_is_deterministic_and_central_mode_is_median() -> None:
-    obs, fut = synthetic_walks(600, generator=torch.Generator().manual_seed(4))
-    a, b = HumanIntentModel(), HumanIntentModel()
-    a.fit_modes(obs, fut)
-    b.fit_modes(obs, fut)
-    assert torch.equal(a.offsets, b.offsets) and torch.equal(a.log_prior, b.log_prior)
-    fr, e, _ = a._egocentric_residuals(obs, fut)
-    sel = fr.speed_bin == 2
-    torch.testing.assert_close(a.offsets[2, 0].reshape(-1), e[sel].reshape(int(sel.sum()), -1).median(0).values)
-    torch.testing.assert_close(a.log_prior.exp().sum(-1), torch.ones(3, dtype=torch.float64))
-
-
 def test_kmeans_recovers_clusters_and_keeps_fixed_centres() -> None:
     g = torch.Generator().manual_seed(0)
     centres = torch.tensor([[0.0, 0.0], [5.0, 5.0], [-5.0, 5.0]], dtype=torch.float64)
@@ -217,21 +224,28 @@ def test_kmeans_recovers_clusters_and_keeps_fixed_centres() -> None:
     assert torch.equal(res2.centres[0], fixed[0])
 
 
-def test_tracker_matches_predict_and_handles_missing(fitted: HumanIntentModel) -> None:
+def test_tracker_equals_batch_conditioning(fitted: HumanIntentModel) -> None:
     goals = torch.tensor([[15.0, 0.0], [0.0, 15.0], [-15.0, 0.0], [0.0, -15.0]])
-    walk = torch.cat([_walker(1.2, 0.2, n=10), _walker(0.5, 2.0, n=10, start=(3.0, 1.0))])
-    tr = HumanIntentTracker(fitted, num_agents=2, goals=goals, dtype=torch.float64)
-    for t in range(10):
-        gm = tr.update(walk[:, t])
-    ref = fitted.predict(walk[:, 2:10], goals=goals)
-    torch.testing.assert_close(gm.logits, ref.logits)
-    torch.testing.assert_close(gm.loc, ref.loc)
-    torch.testing.assert_close(gm.block_covariance, ref.block_covariance)
-    gm2 = tr.update(torch.tensor([[float("nan"), float("nan")], [3.0, 6.0]]))  # agent 0 not seen this step
-    assert gm2.batch_shape == (2,) and bool(torch.isfinite(gm2.loc).all())
+    walk = torch.cat([_walker(1.2, 0.2, n=12), _walker(0.5, 2.0, n=12, start=(3.0, 1.0))])
+    walk[0, 9] = float("nan")  # agent 0 not measured at step 9
+    for g in (None, goals):
+        tr = HumanIntentTracker(fitted, num_agents=2, goals=g, dtype=torch.float64)
+        for t in range(12):
+            gm = tr.update(walk[:, t])
+            lo = max(0, t + 1 - fitted.obs_len)
+            window = walk[:, lo : t + 1]
+            if window.shape[1] < fitted.obs_len:  # the tracker pads the first steps with missing rows
+                pad = torch.full((2, fitted.obs_len - window.shape[1], 2), float("nan"), dtype=torch.float64)
+                window = torch.cat([pad, window], 1)
+            ref = fitted.predict(window, goals=g)
+            torch.testing.assert_close(gm.logits, ref.logits, rtol=0, atol=0)
+            torch.testing.assert_close(gm.loc, ref.loc, rtol=0, atol=0)
+            torch.testing.assert_close(gm.block_covariance, ref.block_covariance, rtol=0, atol=0)
     tr.reset()
     first = tr.update(walk[:, 0])  # a single observation: standing agents
     assert bool(torch.isfinite(first.loc).all())
+    with pytest.raises(ValueError, match="inf"):
+        tr.update(torch.tensor([[float("inf"), 0.0], [0.0, 0.0]]))
 
 
 def test_checkpoint_round_trip_is_exact(fitted: HumanIntentModel, tmp_path: Path) -> None:
@@ -248,7 +262,7 @@ def test_checkpoint_round_trip_is_exact(fitted: HumanIntentModel, tmp_path: Path
     assert torch.equal(a.loc, b.loc) and torch.equal(a.logits, b.logits)
     assert loaded.checkpoint_meta["train_scenes"] == ["synthetic"]
     data = torch.load(p, weights_only=True)
-    assert data["version"] == 1 and data["format"] == "gsc_torch.human_intent"
+    assert data["version"] == 2 and data["format"] == "gsc_torch.human_intent"
 
 
 def test_corrupt_checkpoints_raise_checkpoint_error(fitted: HumanIntentModel, tmp_path: Path) -> None:
@@ -279,7 +293,7 @@ def test_corrupt_checkpoints_raise_checkpoint_error(fitted: HumanIntentModel, tm
     with pytest.raises(CheckpointError, match=r"missing key\(s\) in 'state'.*kappa"):
         load_checkpoint(write("state.pt", {**data, "state": st}))
     with pytest.raises(CheckpointError, match="invalid config"):
-        load_checkpoint(write("config.pt", {**data, "config": {**data["config"], "kernel": "nope"}}))
+        load_checkpoint(write("config.pt", {**data, "config": {**data["config"], "num_modes": 0}}))
     with pytest.raises(CheckpointError, match="no such file"):
         load_checkpoint(tmp_path / "absent.pt")
     assert issubclass(CheckpointError, ValueError)
@@ -292,8 +306,8 @@ def test_shipped_checkpoint_loads_and_is_small() -> None:
     m = HumanIntentModel.from_checkpoint(SHIPPED)
     assert bool(m.fitted)
     assert set(m.checkpoint_meta["train_scenes"]) == {"eth", "hotel", "univ", "zara1", "zara2", "zara3", "uni_examples"}
-    assert set(m.scene_goals) == set(m.checkpoint_meta["train_scenes"])
-    gm = m.predict(_walker(1.2, 0.5).float(), scene="zara1")
+    assert m.scene_goals == {}  # goal modes are off in the shipped model
+    gm = m.predict(_walker(1.2, 0.5).float())
     assert gm.dtype == torch.float32 and bool(torch.isfinite(gm.loc).all())
 
 

@@ -12,6 +12,7 @@ import torch
 
 from gsc_torch.data import find_data_root
 from gsc_torch.models import HumanIntentModel
+from gsc_torch.models.human import mixture_nll, precompute
 from gsc_torch.training import (
     ExportHumanModel,
     HumanIntentLightningModule,
@@ -44,8 +45,12 @@ def test_synthetic_fit_in_process_and_export(tmp_path: Path) -> None:
     dm = TrajectoryDataModule(source="synthetic", synthetic_size=1200, test_scene=None)
     model, seconds = fit_human_model(dm, max_epochs=2, trainer_kwargs=QUIET)
     hp = model.hyperparameters()
-    assert all(bool(torch.isfinite(v).all()) and bool((v > 0).all()) for v in hp.values())
-    assert "synthetic" in model.scene_goals and 0 < float(model.goal_rate) < 1 and float(model.kappa) > 0
+    assert all(bool(torch.isfinite(v).all()) for v in hp.values())
+    assert bool((hp["kick_a"] > 0).all()) and bool((hp["kick_b"] > 0).all()) and bool(model.fitted)
+    assert model.scene_goals == {}  # goal modes are off by default (num_goals=0)
+    goals_dm = TrajectoryDataModule(source="synthetic", synthetic_size=600, test_scene=None)
+    with_goals, _ = fit_human_model(goals_dm, max_epochs=1, trainer_kwargs=QUIET, num_goals=4, lbfgs_max_iter=5)
+    assert "synthetic" in with_goals.scene_goals and 0 < float(with_goals.goal_rate) < 1 and float(with_goals.kappa) > 0
     # the export callback writes the plain checkpoint at the end of fit
     import lightning.pytorch as pl
 
@@ -66,22 +71,27 @@ def test_synthetic_fit_in_process_and_export(tmp_path: Path) -> None:
     trainer.fit(module, datamodule=dm)
     assert cb.last_path == tmp_path / "human_model.pt" and cb.last_path.is_file()
     loaded = HumanIntentModel.from_checkpoint(cb.last_path)
-    assert torch.equal(loaded.offsets, module.model.offsets)
+    assert torch.equal(loaded.offsets, module.model.offsets) and torch.equal(loaded.head_weight, module.model.head_weight)
     assert loaded.checkpoint_meta["train_windows"] == 1200
 
 
-def test_loss_is_full_batch_marginal_likelihood() -> None:
+def test_loss_is_the_full_batch_mixture_nll_and_shards_add_up() -> None:
     dm = TrajectoryDataModule(source="synthetic", synthetic_size=600, test_scene=None)
     dm.setup("fit")
-    module = HumanIntentLightningModule()
+    module = HumanIntentLightningModule(lbfgs_max_iter=5)
     module.fit_statistics(dm)
-    S, c = module.model.residual_statistics(dm.train_obs, dm.train_fut)
-    full = module.model.marginal_log_likelihood(S, c).sum()
-    # two shards (every other window): statistics add up, so the shard losses add up to the full one
-    parts = [module.model.residual_statistics(dm.train_obs[r::2], dm.train_fut[r::2]) for r in (0, 1)]
-    torch.testing.assert_close(parts[0][0] + parts[1][0], S)
-    halves = sum(module.model.marginal_log_likelihood(*p).sum() for p in parts)
+    m = module.model
+    with torch.no_grad():
+        full = mixture_nll(m, precompute(m, dm.train_obs, dm.train_fut)).sum()
+        # two shards (every other window): per-window terms, so the shard sums add up to the full one
+        halves = sum(mixture_nll(m, precompute(m, dm.train_obs[r::2], dm.train_fut[r::2])).sum() for r in (0, 1))
+        # and the training NLL is the model's own mixture density of the futures
+        gm = HumanIntentModel(**{**m.config(), "prune_threshold": 0.0})
+        gm.load_state_dict(m.state_dict())
+        flat = torch.cat([dm.train_fut[..., 0], dm.train_fut[..., 1]], -1)
+        ref = -gm.predict(dm.train_obs).log_prob(flat).sum()
     torch.testing.assert_close(halves, full)
+    torch.testing.assert_close(full, ref, rtol=1e-9, atol=1e-6)
 
 
 def test_ddp_two_processes_match_one(tmp_path: Path) -> None:
@@ -96,6 +106,7 @@ def test_ddp_two_processes_match_one(tmp_path: Path) -> None:
         "--trainer.max_epochs=2",
         "--trainer.enable_progress_bar=false",
         "--trainer.check_val_every_n_epoch=2",
+        "--model.lbfgs_max_iter=10",
     ]
     one = tmp_path / "one"
     main(common + [f"--trainer.logger.init_args.save_dir={one}"])
@@ -111,9 +122,17 @@ def test_ddp_two_processes_match_one(tmp_path: Path) -> None:
     a = HumanIntentModel.from_checkpoint(next(one.rglob("human_model.pt")))
     b = HumanIntentModel.from_checkpoint(next(two.rglob("human_model.pt")))
     assert b.checkpoint_meta["world_size"] == 2 and a.checkpoint_meta["world_size"] == 1
-    assert torch.equal(a.offsets, b.offsets) and torch.equal(a.log_prior, b.log_prior)
+    torch.testing.assert_close(a.kernel.raw_q.detach(), b.kernel.raw_q.detach(), rtol=1e-9, atol=1e-12)  # fitted in setup, on every rank
+    # the full-batch gradient is the same, so L-BFGS takes the same path (up to float round-off,
+    # which it amplifies a little in flat directions): same parameters to 1e-3, same loss to 1e-6
     for k, v in a.hyperparameters().items():
-        torch.testing.assert_close(b.hyperparameters()[k], v, rtol=1e-5, atol=1e-8, msg=k)
+        d = float((b.hyperparameters()[k] - v).abs().max())
+        assert d < 1e-3 * max(1.0, float(v.abs().max())), (k, d)
+    dm = TrajectoryDataModule(source="synthetic", synthetic_size=1500, test_scene=None)
+    dm.setup("fit")
+    with torch.no_grad():
+        la, lb = (float(mixture_nll(m, precompute(m, dm.train_obs, dm.train_fut)).mean()) for m in (a, b))
+    assert abs(la - lb) < 1e-6 * abs(la), (la, lb)
 
 
 def test_print_config(capsys: pytest.CaptureFixture[str]) -> None:
@@ -138,15 +157,21 @@ def test_leave_one_scene_out_split() -> None:
 
 
 @needs_data
-def test_real_data_tiny_split_beats_constant_velocity() -> None:
+def test_real_data_tiny_split_beats_the_kalman_filter() -> None:
+    from gsc_torch.models import KalmanFilterCV
+
     dm = TrajectoryDataModule(test_scene="univ", max_train_windows=4000, max_eval_windows=8000)
-    model, seconds = fit_human_model(dm, max_epochs=1, trainer_kwargs=QUIET)
-    assert dm.test is not None
+    model, seconds = fit_human_model(dm, max_epochs=1, trainer_kwargs=QUIET, lbfgs_max_iter=30)
+    assert dm.test is not None and dm.train is not None
+    kf = KalmanFilterCV(dt=dm.dt)
+    kf.fit(dm.train.obs, dm.train.fut)
     with torch.no_grad():
         m = mixture_metrics(model.predict(dm.test.obs), dm.test.fut)
-    cv = (constant_velocity(dm.test.obs, 12) - dm.test.fut).norm(dim=-1)
-    assert float(m["ade"].mean()) < float(cv.mean()), (float(m["ade"].mean()), float(cv.mean()))
-    assert float(m["min_ade"].mean()) < 0.8 * float(cv.mean())
+        k = mixture_metrics(kf.predict(dm.test.obs), dm.test.fut)
+    # the learned mixture explains unseen futures better than the fitted filter, and its modes differ
+    assert float(m["nll"].mean()) < float(k["nll"].mean()), (float(m["nll"].mean()), float(k["nll"].mean()))
+    assert float(m["ade"].mean()) < 1.02 * float(k["ade"].mean())
+    assert float(m["min_ade"].mean()) < 0.95 * float(m["ade"].mean())
     assert bool(torch.isfinite(m["nll"]).all())
 
 
@@ -171,5 +196,5 @@ def test_cli_fit_end_to_end_writes_checkpoint(tmp_path: Path) -> None:
     assert list((run / "checkpoints").glob("*.ckpt"))
     model = HumanIntentModel.from_checkpoint(run / "human_model.pt")
     assert model.checkpoint_meta["test_scenes"] == ["zara1"]
-    assert "zara1" not in model.scene_goals and "univ" in model.scene_goals
+    assert model.scene_goals == {}
     assert "val_min_ade" in (run / "metrics.csv").read_text()

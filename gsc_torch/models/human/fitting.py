@@ -1,0 +1,191 @@
+"""Fitting :class:`~gsc_torch.models.human.HumanIntentModel` by the likelihood of the futures given the prefixes.
+
+Everything the base GP computes (level posteriors, moment-matched means and covariances, heading
+frames, head features) has no fitted parameter, so it is computed once per training set
+(:func:`precompute`) together with the Cholesky factor of each window's base covariance. The
+learned parameters enter each mode's covariance as a scale and a rank-one term,
+``g C + beta tau tau^T``, so the exact mixture NLL per iteration needs only triangular products
+(Sherman-Morrison and the matrix determinant lemma), not a factorisation per window and mode.
+
+* :func:`fit_base_noise`: the base GP's intensity ``q`` by maximum likelihood of the futures given
+  the prefixes under the exact noise-level mixture (one parameter, L-BFGS).
+* :func:`init_modes`: offsets by k-means (k-means++, seeded; the first centre fixed at the median)
+  over the heading-frame residuals of the training futures per unit speed, weights by their
+  frequencies.
+* :func:`mixture_nll`: ``-sum_windows log sum_k w_k N(future | mu_k, Sigma_k)``, exact.
+* :func:`fit_human_model`: both, then full-batch L-BFGS on the mean NLL per window and step.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import torch
+
+from ..human_kmeans import kmeans
+from .model import HumanIntentModel
+
+__all__ = ["TrainingStatistics", "base_nll", "fit_base_noise", "precompute", "init_modes", "mixture_nll", "fit_human_model"]
+
+_LOG_2PI = math.log(2.0 * math.pi)
+
+
+class TrainingStatistics(NamedTuple):
+    """Per-window constants of the NLL (float64).
+
+    Attributes:
+        whiten: ``(N x 2 x T x T)`` inverse Cholesky factor ``L^-1`` of the base covariance per channel.
+        resid: ``(N x 2 x T)`` whitened base residual ``L^-1 (future - base mean)``.
+        tau_w: ``(N x 2 x T)`` whitened ``L^-1 tau``.
+        half_logdet: ``(N x 2)`` ``log det L`` per channel.
+        rotation: ``(N x 2 x 2)``; speed: ``(N,)``; features: ``(N x F)``.
+        heading_resid: ``(N x T x 2)`` heading-frame residual of the future (for the initialisation).
+    """
+
+    whiten: torch.Tensor
+    resid: torch.Tensor
+    tau_w: torch.Tensor
+    half_logdet: torch.Tensor
+    rotation: torch.Tensor
+    speed: torch.Tensor
+    features: torch.Tensor
+    heading_resid: torch.Tensor
+
+
+def base_nll(model: HumanIntentModel, obs: torch.Tensor, fut: torch.Tensor) -> torch.Tensor:
+    """``(N,)`` exact ``-log sum_j p(j | prefix) N(future | mean_j, P_j)`` of the base GP's noise levels."""
+    T = fut.shape[1]
+    mean, cov, _, ll, valid = model.condition(obs, T)
+    lp = torch.log_softmax(ll, -1)  # N J
+    # a fully observed batch shares one covariance per level (expanded): factor it once
+    r = fut.to(torch.float64)[:, None] - mean  # N J T 2
+    if bool(valid.all()):
+        L = torch.linalg.cholesky(cov[0])  # J T T
+        Linv = torch.linalg.solve_triangular(L, torch.eye(T, dtype=L.dtype, device=L.device).expand_as(L), upper=False)
+        e = torch.einsum("jst,njtc->njsc", Linv, r)
+        half_logdet = L.diagonal(dim1=-2, dim2=-1).log().sum(-1)[None]
+    else:
+        L = torch.linalg.cholesky(cov)  # N J T T
+        e = torch.linalg.solve_triangular(L, r, upper=False)
+        half_logdet = L.diagonal(dim1=-2, dim2=-1).log().sum(-1)
+    lc = -0.5 * e.pow(2).sum((-1, -2)) - 2.0 * half_logdet - T * _LOG_2PI
+    return -torch.logsumexp(lp + lc, -1)
+
+
+def fit_base_noise(model: HumanIntentModel, obs: torch.Tensor, fut: torch.Tensor, max_iter: int = 20) -> list[float]:
+    """Fit the base intensity ``q`` (``model.kernel.raw_q``) by :func:`base_nll` (full-batch L-BFGS).
+
+    Returns the loss (NLL per window and step) at every evaluation.
+    """
+    raw = model.kernel.raw_q
+    raw.requires_grad_(True)
+    opt = torch.optim.LBFGS([raw], lr=1.0, max_iter=max_iter, line_search_fn="strong_wolfe")
+    losses: list[float] = []
+    n = float(obs.shape[0] * fut.shape[1])
+
+    def closure() -> torch.Tensor:
+        opt.zero_grad()
+        loss = base_nll(model, obs, fut).sum() / n
+        loss.backward()
+        losses.append(float(loss.detach()))
+        return loss
+
+    opt.step(closure)
+    raw.requires_grad_(False)  # fixed from here on (the mode stage does not use it; DDP must not wait for it)
+    model._solve_cache = {}
+    return losses
+
+
+@torch.no_grad()
+def precompute(model: HumanIntentModel, obs: torch.Tensor, fut: torch.Tensor, chunk: int = 8192) -> TrainingStatistics:
+    """:class:`TrainingStatistics` of the windows ``obs (N x T_obs x 2)``, ``fut (N x T x 2)``."""
+    if fut.dim() != 3 or fut.shape[0] != obs.shape[0] or fut.shape[-1] != 2:
+        raise ValueError(f"fut must be (N x T x 2) with the N of obs, got {tuple(fut.shape)} for obs {tuple(obs.shape)}")
+    if not bool(torch.isfinite(fut).all()):
+        raise ValueError("training futures must be finite")
+    T = fut.shape[1]
+    tau = model.future_times(T)
+    parts: list[tuple[torch.Tensor, ...]] = []
+    eye = torch.eye(T, dtype=torch.float64, device=tau.device)
+    for i in range(0, obs.shape[0], chunk):
+        o, f = obs[i : i + chunk], fut[i : i + chunk].to(torch.float64)
+        b = model.base(o, T)
+        L = torch.linalg.cholesky(b.cov)  # n 2 T T
+        M = torch.linalg.solve_triangular(L, eye.expand_as(L), upper=False)
+        r = f - b.mean  # n T 2
+        resid = torch.einsum("bcst,btc->bcs", M, r)
+        tau_w = torch.einsum("bcst,t->bcs", M, tau)
+        hl = L.diagonal(dim1=-2, dim2=-1).log().sum(-1)
+        hr = torch.einsum("bji,btj->bti", b.frame.rotation, r)
+        parts.append((M, resid, tau_w, hl, b.frame.rotation, b.frame.speed, b.features, hr))
+    return TrainingStatistics(*(torch.cat([p[j] for p in parts]) for j in range(8)))
+
+
+@torch.no_grad()
+def init_modes(model: HumanIntentModel, stats: TrainingStatistics, generator: torch.Generator | None = None, restarts: int = 3) -> torch.Tensor:
+    """Offsets by k-means of the heading-frame residuals per unit speed (walkers above ``min_speed``);
+    head bias = log frequencies, head weights zero. Returns the assignment of the moving windows."""
+    g = generator if generator is not None else torch.Generator().manual_seed(0)
+    mv = stats.speed > model.min_speed
+    if int(mv.sum()) < model.num_modes:
+        raise ValueError(f"need at least {model.num_modes} training windows faster than min_speed={model.min_speed}")
+    T = stats.heading_resid.shape[1]
+    if T != model.pred_len:
+        raise ValueError(f"training futures have {T} steps, the model predicts pred_len={model.pred_len}")
+    x = (stats.heading_resid[mv] / stats.speed[mv, None, None]).reshape(int(mv.sum()), -1)
+    res = kmeans(x, model.num_modes, fixed=x.median(0).values[None], generator=g, restarts=restarts)
+    model.offsets.copy_(res.centres.reshape(model.num_modes, T, 2))
+    model.head_bias.copy_((res.counts.to(torch.float64) + 1.0).log())
+    model.head_weight.zero_()
+    return res.assignment
+
+
+def mixture_nll(model: HumanIntentModel, stats: TrainingStatistics) -> torch.Tensor:
+    """``(N,)`` exact negative log density of each training future under the model's mixture."""
+    T = stats.resid.shape[-1]
+    off = torch.einsum("bij,ktj->bkti", stats.rotation, model.offsets[:, :T]) * stats.speed[:, None, None, None]  # N K T 2
+    e = stats.resid[:, None] - torch.einsum("bcst,bktc->bkcs", stats.whiten, off)  # N K 2 T
+    # Sigma = g C + beta tau tau^T = g (C + (beta / g) tau tau^T): Sherman-Morrison in C's whitened frame
+    g = model.covariance_scale()[None, :, None]  # 1 K 1
+    beta = model.kick_variance(stats.speed)[..., None] / g  # N K 1
+    ww = stats.tau_w.pow(2).sum(-1)[:, None]  # N 1 2
+    dot = (stats.tau_w[:, None] * e).sum(-1)  # N K 2
+    den = 1.0 + beta * ww
+    maha = (e.pow(2).sum(-1) - beta * dot.pow(2) / den) / g
+    logdet = 2.0 * stats.half_logdet[:, None] + den.log() + T * g.log()
+    lc = -0.5 * (maha + logdet).sum(-1) - T * _LOG_2PI  # N K (two channels)
+    return -torch.logsumexp(model.mode_logits(stats.features) + lc, -1)
+
+
+def fit_human_model(
+    model: HumanIntentModel,
+    obs: torch.Tensor,
+    fut: torch.Tensor,
+    max_iter: int = 30,
+    steps: int = 1,
+    generator: torch.Generator | None = None,
+) -> list[float]:
+    """Fit ``q`` (:func:`fit_base_noise`), initialise the modes, then fit the mode parameters by
+    full-batch L-BFGS on the mixture NLL.
+
+    Returns the losses (NLL per window and step) of both stages, in order.
+    """
+    losses = fit_base_noise(model, obs, fut)
+    stats = precompute(model, obs, fut)
+    init_modes(model, stats, generator)
+    params = model.mode_parameters()
+    opt = torch.optim.LBFGS(params, lr=1.0, max_iter=max_iter, line_search_fn="strong_wolfe")
+    n = float(obs.shape[0] * fut.shape[1])
+
+    def closure() -> torch.Tensor:
+        opt.zero_grad()
+        loss = mixture_nll(model, stats).sum() / n
+        loss.backward()
+        losses.append(float(loss.detach()))
+        return loss
+
+    for _ in range(steps):
+        opt.step(closure)
+    model.fitted.fill_(True)
+    return losses

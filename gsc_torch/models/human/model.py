@@ -1,0 +1,646 @@
+r"""The human intent model: a GP mixture over future trajectories (paper Eq. III.1, human part).
+
+:class:`HumanIntentModel` turns an observed prefix of positions into
+:math:`p(\mathbf h \mid \mathbf z^h_{1:t}) = \sum_k w_k(\mathbf z)\, \mathcal N(\mathbf h \mid \mu_k, \Sigma_k)`,
+a :class:`~gsc_torch.GaussianMixture` over the next ``T`` positions, batched over agents.
+
+The base GP (the Kalman floor)
+------------------------------
+Per channel (x, y independent) the position is a GP in time with the nearly-constant-velocity
+kernel (:class:`~gsc_torch.models.human_kalman.IntegratedWienerKernel`: a once-integrated Wiener
+process of intensity ``q`` with the initial-state prior ``N((p_ref, 0), diag(pos_var, vel_var))``
+at the first slot) and annotation noise ``r``: with one ``(q, r)`` this is exactly the Kalman
+filter. Recordings differ by orders of magnitude in ``r`` (fitted on each ETH/UCY scene alone it
+ranges from ~1e-6 m² on the spline-interpolated UCY tracks to ~2e-3 m² on ETH), so a filter fitted
+on the training scenes is wrong on a new recording. Here ``r`` is unknown per track: a log-spaced
+grid ``r_levels`` with a uniform prior, whose posterior is the exact GP evidence of the observed
+prefix, ``p(j | z) ∝ N(z | p_ref, K + r_j I)``; ``q`` is one fitted value
+(:func:`~gsc_torch.models.human.fitting.fit_base_noise`: maximum likelihood of the futures given
+the prefixes under that level mixture). The base prediction is the level-averaged posterior,
+moment-matched per channel (mean ``mu``, covariance ``C_c``, velocity ``v`` at the last slot).
+
+Intention modes (learned)
+-------------------------
+Mode ``k`` displaces the base mean in the heading frame of ``v`` by ``s R(theta) c_k(tau)``, ``s = |v|``
+(offsets in seconds: a turn or a slow-down of a walker moves them in proportion to their speed),
+scales the base covariance by ``g_k >= 1`` (the Kalman floor) and adds a random velocity change at the last slot,
+``delta v ~ N(0, (a_k + b_k s²) I)``: ``Sigma_k = g_k C_c + (a_k + b_k s²) tau tau^T`` (uncertainty
+growing with horizon and speed; wider modes give the mixture heavier tails). The
+weights are a small linear head on prefix features (speed, speed², along- and cross-track
+acceleration of a quadratic fit to the prefix): ``w = softmax(W phi + b)``. Offsets, kick
+variances and the head are fitted together by the mixture NLL of the true futures given the
+prefixes (:mod:`gsc_torch.models.human.fitting`, full-batch L-BFGS).
+
+Goal modes (off unless asked for)
+---------------------------------
+With a goal set (``goals`` or a ``scene`` whose goals were stored), goal-directed modes are added
+as before: moving at the current speed towards goal ``g`` (velocity blended with time constant
+``goal_blend_time``), prior mass ``goal_rate`` and a von Mises heading likelihood of
+concentration ``kappa``; they use the covariance of mode 0. On leave-one-scene-out ETH/UCY they
+did not help, so the shipped checkpoints hold no goals and the harness calls the model without.
+
+Shapes: ``obs (B x T_obs x 2)`` world positions in metres (``NaN`` rows = missing, ``inf`` an
+error); output batch ``(B,)``, ``K <= max_modes`` components, event ``D = 2T`` channel-major,
+block covariance ``(B x K x 2 x T x T)``. The GP math runs in float64; the mixture has the dtype
+of ``obs``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import Any, NamedTuple, Sequence
+
+import torch
+from torch import nn
+
+from ...linalg import psd_safe_cholesky
+from ...mixture import GaussianMixture
+from ..human_kalman import IntegratedWienerKernel, check_observations
+from ..human_kmeans import kmeans
+
+__all__ = ["HumanIntentModel", "HumanFrame", "BasePrediction", "NUM_FEATURES"]
+
+_LOG_2PI = math.log(2.0 * math.pi)
+#: Prefix features of the weight head: speed, speed², tanh(along acc.), tanh(cross acc.), |tanh(cross acc.)|.
+NUM_FEATURES = 5
+
+
+class HumanFrame(NamedTuple):
+    """The heading frame of each agent (from the base GP's velocity at the last slot).
+
+    Attributes:
+        p0: ``(B x 2)`` base posterior mean position at the last slot.
+        velocity: ``(B x 2)`` base posterior mean velocity there.
+        t_anchor: ``(B,)`` always 0 (kept for compatibility: the frame is at the last slot).
+        speed: ``(B,)`` ``|velocity|``.
+        rotation: ``(B x 2 x 2)`` heading rotation ``R(theta)`` (heading frame -> world).
+        speed_bin: ``(B,)`` zeros (the model has no speed bins).
+        valid: ``(B x T_obs)`` bool, observed rows.
+    """
+
+    p0: torch.Tensor
+    velocity: torch.Tensor
+    t_anchor: torch.Tensor
+    speed: torch.Tensor
+    rotation: torch.Tensor
+    speed_bin: torch.Tensor
+    valid: torch.Tensor
+
+
+class BasePrediction(NamedTuple):
+    """Level-averaged base GP prediction of every agent (float64, no fitted parameters).
+
+    Attributes:
+        mean: ``(B x T x 2)`` future mean; cov: ``(B x 2 x T x T)`` per-channel covariance
+        (annotation noise included); frame: :class:`HumanFrame`; features: ``(B x F)`` head
+        inputs; level_log_post: ``(B x J)`` log posterior over the noise levels.
+    """
+
+    mean: torch.Tensor
+    cov: torch.Tensor
+    frame: HumanFrame
+    features: torch.Tensor
+    level_log_post: torch.Tensor
+
+
+def _von_mises_kappa(mean_cos: float) -> float:
+    """Maximum-likelihood von Mises concentration for a known mean direction (Best & Fisher)."""
+    r = min(max(mean_cos, 1e-6), 1.0 - 1e-6)
+    if r < 0.53:
+        k = 2 * r + r**3 + 5 * r**5 / 6
+    elif r < 0.85:
+        k = -0.4 + 1.39 * r + 0.43 / (1 - r)
+    else:
+        k = 1 / (r**3 - 4 * r**2 + 3 * r)
+    kt = torch.tensor(k, dtype=torch.float64)
+    for _ in range(20):  # Newton on A1(k) = I1(k)/I0(k) = r
+        a = torch.special.i1e(kt) / torch.special.i0e(kt)
+        da = 1 - a / kt - a * a
+        kt = (kt - (a - r) / da).clamp_min(1e-6)
+    return float(kt)
+
+
+def _rotation_from_heading(h: torch.Tensor) -> torch.Tensor:
+    """``(B x 2)`` unit headings -> ``(B x 2 x 2)`` rotations."""
+    return torch.stack([torch.stack([h[:, 0], -h[:, 1]], -1), torch.stack([h[:, 1], h[:, 0]], -1)], -2)
+
+
+class HumanIntentModel(nn.Module):
+    """GP mixture over a human's future trajectory, conditioned on the observed prefix.
+
+    Args:
+        obs_len: observed steps of a training window (any number works at inference).
+        pred_len: predicted steps the modes were learned for (shorter horizons truncate the
+            offsets, longer ones extrapolate them linearly).
+        dt: seconds between steps.
+        num_modes: intention modes ``K`` (mode 0 starts at the median offset).
+        q: initial white-acceleration intensity of the base GP (m²/s³), fitted by
+            :func:`~gsc_torch.models.human.fitting.fit_base_noise`.
+        r_levels: the grid of annotation-noise variances (m²), uniform prior.
+        pos_var, vel_var: initial-state prior variances at the first slot (m², (m/s)²).
+        max_modes: at most this many components are returned (modes + goals).
+        prune_threshold: components with weight below it are pruned (``-inf`` logits).
+        min_speed: below this speed (m/s) the heading says nothing about goals, and walkers
+            below it do not shape the mode offsets at initialisation.
+        goal_blend_time: seconds over which a goal mode turns towards its goal.
+
+    Example:
+        >>> import torch
+        >>> from gsc_torch.models import HumanIntentModel
+        >>> model = HumanIntentModel()
+        >>> obs = torch.stack([torch.linspace(0.0, 2.8, 8), torch.zeros(8)], -1)[None]
+        >>> model.predict(obs, horizon=12).event_size
+        24
+    """
+
+    def __init__(
+        self,
+        obs_len: int = 8,
+        pred_len: int = 12,
+        dt: float = 0.4,
+        num_modes: int = 5,
+        q: float = 0.03,
+        r_levels: Sequence[float] = (1e-6, 1e-4, 1e-3, 4e-3, 1.6e-2),
+        pos_var: float = 100.0,
+        vel_var: float = 4.0,
+        max_modes: int = 5,
+        prune_threshold: float = 1e-3,
+        min_speed: float = 0.2,
+        goal_blend_time: float = 1.5,
+    ) -> None:
+        super().__init__()
+        if obs_len < 2 or pred_len < 1 or num_modes < 1 or max_modes < 1:
+            raise ValueError(
+                f"need obs_len >= 2, pred_len >= 1, num_modes >= 1, max_modes >= 1; got {obs_len}, {pred_len}, {num_modes}, {max_modes}"
+            )
+        if not (dt > 0 and math.isfinite(dt)):
+            raise ValueError(f"dt must be positive, got {dt}")
+        rs = [float(x) for x in r_levels]
+        if not (q > 0 and math.isfinite(q)) or not rs or any(not (x > 0 and math.isfinite(x)) for x in rs):
+            raise ValueError(f"q must be positive and r_levels non-empty and positive, got {q}, {rs}")
+        if not (pos_var > 0 and vel_var > 0):
+            raise ValueError(f"pos_var and vel_var must be positive, got {pos_var}, {vel_var}")
+        if not 0.0 <= prune_threshold < 1.0:
+            raise ValueError(f"prune_threshold must be in [0, 1), got {prune_threshold}")
+        self.obs_len, self.pred_len, self.dt = int(obs_len), int(pred_len), float(dt)
+        self.num_modes, self.max_modes, self.prune_threshold = int(num_modes), int(max_modes), float(prune_threshold)
+        self.q_init, self.r_levels = float(q), rs
+        self.pos_var, self.vel_var = float(pos_var), float(vel_var)
+        self.min_speed, self.goal_blend_time = float(min_speed), float(goal_blend_time)
+        f64 = torch.float64
+        K = self.num_modes
+        self.offsets = nn.Parameter(torch.zeros(K, self.pred_len, 2, dtype=f64))
+        self.log_kick = nn.Parameter(torch.tensor([[math.log(1e-3), math.log(1e-2)]], dtype=f64).repeat(K, 1))
+        self.log_scale = nn.Parameter(torch.full((K,), -3.0, dtype=f64))  # g_k = 1 + exp(log_scale_k) >= 1
+        self.head_weight = nn.Parameter(torch.zeros(NUM_FEATURES, K, dtype=f64))
+        self.head_bias = nn.Parameter(torch.zeros(K, dtype=f64))
+        self.register_buffer("kappa", torch.tensor(2.0, dtype=f64))
+        self.register_buffer("goal_rate", torch.tensor(0.5, dtype=f64))
+        self.register_buffer("fitted", torch.tensor(False))
+        self.register_buffer("level_r", torch.tensor(rs, dtype=f64))
+        self.kernel = IntegratedWienerKernel(pos_var=self.pos_var, vel_var=self.vel_var).to(f64)
+        self.kernel.q = self.q_init
+        #: scene name -> (goals (G x 2), log prior (G,)), float64; see :meth:`set_scene_goals`.
+        self.scene_goals: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}
+        self._solve_cache: dict[tuple[int, int], dict[str, torch.Tensor]] = {}
+
+    # ------------------------------------------------------------------ configuration
+    @property
+    def num_levels(self) -> int:
+        return int(self.level_r.numel())
+
+    @property
+    def level_q(self) -> torch.Tensor:
+        """``(J,)`` the base intensity ``q`` (one fitted value, shared by the noise levels)."""
+        return self.kernel.q.reshape(()).expand(self.num_levels)
+
+    def config(self) -> dict[str, Any]:
+        """The constructor arguments as plain values (for checkpoints and Lightning)."""
+        return dict(
+            obs_len=self.obs_len,
+            pred_len=self.pred_len,
+            dt=self.dt,
+            num_modes=self.num_modes,
+            q=self.q_init,
+            r_levels=list(self.r_levels),
+            pos_var=self.pos_var,
+            vel_var=self.vel_var,
+            max_modes=self.max_modes,
+            prune_threshold=self.prune_threshold,
+            min_speed=self.min_speed,
+            goal_blend_time=self.goal_blend_time,
+        )
+
+    def hyperparameters(self) -> dict[str, torch.Tensor]:
+        """Learned values (detached): ``kick_a``, ``kick_b``, ``scale`` ``(K,)``, ``offsets (K x T x 2)``, head."""
+        k = self.log_kick.detach().exp()
+        return {
+            "kick_a": k[:, 0].clone(),
+            "kick_b": k[:, 1].clone(),
+            "scale": self.covariance_scale().detach().clone(),
+            "offsets": self.offsets.detach().clone(),
+            "head_weight": self.head_weight.detach().clone(),
+            "head_bias": self.head_bias.detach().clone(),
+        }
+
+    def mode_parameters(self) -> list[nn.Parameter]:
+        """The parameters fitted by the mixture NLL (offsets, kick variances, weight head)."""
+        return [self.offsets, self.log_kick, self.log_scale, self.head_weight, self.head_bias]
+
+    def parameter_count(self) -> int:
+        """Fitted scalars: ``q`` plus :meth:`mode_parameters`."""
+        return 1 + sum(p.numel() for p in self.mode_parameters())
+
+    def _apply(self, fn, recurse=True):  # type: ignore[no-untyped-def]
+        self._solve_cache = {}
+        return super()._apply(fn, recurse)
+
+    def load_state_dict(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+        self._solve_cache = {}
+        return super().load_state_dict(*args, **kwargs)
+
+    # ------------------------------------------------------------------ scene goals
+    def set_scene_goals(self, scene: str, goals: torch.Tensor, prior: torch.Tensor | None = None) -> None:
+        """Store the goal set of ``scene``: ``goals (G x 2)``, optional ``prior (G,)`` weights."""
+        g = torch.as_tensor(goals, dtype=torch.float64).reshape(-1, 2)
+        if g.shape[0] == 0 or not bool(torch.isfinite(g).all()):
+            raise ValueError(f"goals of scene {scene!r} must be a non-empty finite (G x 2) tensor")
+        if prior is None:
+            lp = torch.full((g.shape[0],), -math.log(g.shape[0]), dtype=torch.float64)
+        else:
+            p = torch.as_tensor(prior, dtype=torch.float64).reshape(-1)
+            if p.shape[0] != g.shape[0] or bool((p < 0).any()) or float(p.sum()) <= 0:
+                raise ValueError(f"prior of scene {scene!r} must be (G,) non-negative with a positive sum")
+            lp = (p / p.sum()).log()
+        self.scene_goals[str(scene)] = (g.clone(), lp)
+
+    def fit_scene_goals(
+        self, scene: str, endpoints: torch.Tensor, num_goals: int = 6, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
+        """Learn the goals of ``scene`` by k-means over where its tracks end (``endpoints (P x 2)``)."""
+        e = torch.as_tensor(endpoints, dtype=torch.float64).reshape(-1, 2)
+        e = e[torch.isfinite(e).all(-1)]
+        k = max(1, min(int(num_goals), e.shape[0]))
+        res = kmeans(e, k, generator=generator if generator is not None else torch.Generator().manual_seed(0))
+        self.set_scene_goals(scene, res.centres, res.counts.to(torch.float64) + 1.0)
+        return res.centres
+
+    def _resolve_goals(
+        self, goals: torch.Tensor | None, goal_prior: torch.Tensor | None, scene: str | None
+    ) -> tuple[torch.Tensor, torch.Tensor] | None:
+        dev = self.level_r.device
+        if goals is not None:
+            g = torch.as_tensor(goals).to(torch.float64).reshape(-1, 2)
+            if g.shape[0] == 0:
+                return None
+            if not bool(torch.isfinite(g).all()):
+                raise ValueError("goals must be finite")
+            if goal_prior is None:
+                lp = torch.full((g.shape[0],), -math.log(g.shape[0]), dtype=torch.float64)
+            else:
+                p = torch.as_tensor(goal_prior).to(torch.float64).reshape(-1)
+                if p.shape[0] != g.shape[0] or bool((p < 0).any()) or float(p.sum()) <= 0:
+                    raise ValueError("goal_prior must be (G,) non-negative with a positive sum")
+                lp = (p / p.sum()).log()
+            return g.to(dev), lp.to(dev)
+        if scene is not None:
+            if scene not in self.scene_goals:
+                raise KeyError(f"no goals stored for scene {scene!r}; stored: {sorted(self.scene_goals)}")
+            g, lp = self.scene_goals[scene]
+            return g.to(dev), lp.to(dev)
+        return None
+
+    # ------------------------------------------------------------------ times
+    def obs_times(self, t_obs: int) -> torch.Tensor:
+        """``(T_obs,)`` observation times ``-(T_obs-1) dt .. 0``."""
+        return (torch.arange(t_obs, dtype=torch.float64, device=self.level_r.device) - (t_obs - 1)) * self.dt
+
+    def future_times(self, horizon: int) -> torch.Tensor:
+        """``(T,)`` prediction times ``dt .. T dt``."""
+        return torch.arange(1, horizon + 1, dtype=torch.float64, device=self.level_r.device) * self.dt
+
+    # ------------------------------------------------------------------ the base GP
+    def level_kernels(self, t_obs: int, horizon: int) -> dict[str, torch.Tensor]:
+        """Gram blocks (noise-free; differentiable in ``q``): ``Koo (To x To)``, ``Kfo (T x To)``,
+        ``Kff (T x T)``, and ``kvo (To,)`` = Cov(velocity at the last slot, observations)."""
+        tau_o, tau_f = self.obs_times(t_obs), self.future_times(horizon)
+        k = self.kernel
+        k.origin = float(tau_o[0])
+        t = torch.cat([tau_o, tau_f])[:, None]
+        Kall = k(t).to_dense()
+        To = t_obs
+        # d/dt k(t, s) at t = 0 (the last slot, after every observation time s <= 0)
+        a = tau_o - tau_o[0]
+        kvo = self.vel_var * a + k.q.reshape(()) * a.pow(2) / 2.0
+        return {"Koo": Kall[:To, :To], "Kfo": Kall[To:, :To], "Kff": Kall[To:, To:], "kvo": kvo}
+
+    def _solves(self, t_obs: int, horizon: int) -> dict[str, torch.Tensor]:
+        """Per-level solves for a fully observed prefix (they depend on the layout and ``q`` only);
+        cached when no gradient is needed."""
+        key = (int(t_obs), int(horizon), float(self.kernel.raw_q.detach()))
+        use_cache = not torch.is_grad_enabled()
+        c = self._solve_cache.get(key) if use_cache else None
+        if c is None:
+            k = self.level_kernels(t_obs, horizon)
+            eye_o = torch.eye(t_obs, dtype=torch.float64, device=self.level_r.device)
+            Koo = k["Koo"][None] + self.level_r[:, None, None] * eye_o
+            L = psd_safe_cholesky(Koo, name="prefix covariance")
+            A = torch.cholesky_solve(k["Kfo"].T.expand(self.num_levels, -1, -1), L).transpose(-1, -2)  # J T To
+            av = torch.cholesky_solve(k["kvo"][None, :, None].expand(self.num_levels, -1, -1), L)[..., 0]  # J To
+            eye_f = torch.eye(horizon, dtype=torch.float64, device=self.level_r.device)
+            P = k["Kff"][None] - A @ k["Kfo"].T[None] + self.level_r[:, None, None] * eye_f
+            Linv = torch.linalg.solve_triangular(L, eye_o.expand_as(L), upper=False)
+            c = {"L": L, "Linv": Linv, "A": A, "av": av, "P": 0.5 * (P + P.transpose(-1, -2)), "half_logdet": L.diagonal(dim1=-2, dim2=-1).log().sum(-1)}
+            if use_cache:
+                self._solve_cache = {key: c}
+        return c
+
+    def condition(self, obs: torch.Tensor, horizon: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Exact GP conditioning of every level on the prefix.
+
+        Args:
+            obs: ``(B x T_obs x 2)`` float64, ``NaN`` rows missing (validated).
+            horizon: ``T``.
+
+        Returns:
+            ``mean (B x J x T x 2)``, ``cov (B x J x T x T)`` (shared by the channels, noise
+            included), ``velocity (B x J x 2)`` at the last slot, ``prefix log-likelihood
+            (B x J)`` (both channels, up to a constant common to the levels), ``valid (B x T_obs)``.
+        """
+        valid = check_observations(obs)
+        o = obs.to(torch.float64)
+        B, To, _ = o.shape
+        first = valid.to(torch.int64).argmax(-1)
+        ref = o[torch.arange(B, device=o.device), first]  # B 2
+        z = torch.where(valid[..., None], o - ref[:, None], torch.zeros((), dtype=torch.float64, device=o.device))
+        if bool(valid.all()):
+            c = self._solves(To, horizon)
+            mean = ref[:, None, None] + torch.einsum("jfo,boc->bjfc", c["A"], z)
+            vel = torch.einsum("jo,boc->bjc", c["av"], z)
+            w = torch.einsum("jst,btc->bjsc", c["Linv"], z)
+            ll = -0.5 * w.pow(2).sum((-1, -2)) - 2.0 * c["half_logdet"][None]
+            cov = c["P"][None].expand(B, -1, -1, -1)
+            return mean, cov, vel, ll, valid
+        k = self.level_kernels(To, horizon)
+        eye_o = torch.eye(To, dtype=torch.float64, device=o.device)
+        m2 = valid[:, None, :, None] & valid[:, None, None, :]
+        Koo = torch.where(m2, (k["Koo"][None] + self.level_r[:, None, None] * eye_o)[None], eye_o)  # B J To To
+        vm = valid[:, None, None, :].to(torch.float64)
+        Kfo = k["Kfo"][None, None] * vm  # B J T To
+        kvo = k["kvo"][None, None] * valid[:, None, :].to(torch.float64)  # B J To
+        L = psd_safe_cholesky(Koo, name="prefix covariance")
+        A = torch.cholesky_solve(Kfo.transpose(-1, -2), L).transpose(-1, -2)
+        av = torch.cholesky_solve(kvo[..., None], L)[..., 0]
+        mean = ref[:, None, None] + torch.einsum("bjfo,boc->bjfc", A, z)
+        vel = torch.einsum("bjo,boc->bjc", av, z)
+        w = torch.linalg.solve_triangular(L, z[:, None].expand(-1, self.num_levels, -1, -1), upper=False)
+        ll = -0.5 * w.pow(2).sum((-1, -2)) - 2.0 * L.diagonal(dim1=-2, dim2=-1).log().sum(-1)
+        eye_f = torch.eye(horizon, dtype=torch.float64, device=o.device)
+        P = k["Kff"][None, None] - A @ Kfo.transpose(-1, -2) + self.level_r[None, :, None, None] * eye_f
+        return mean, 0.5 * (P + P.transpose(-1, -2)), vel, ll, valid
+
+    def base(self, obs: torch.Tensor, horizon: int | None = None) -> BasePrediction:
+        """The level-averaged base prediction (:class:`BasePrediction`) of ``obs (B x T_obs x 2)``."""
+        T = self.pred_len if horizon is None else int(horizon)
+        if T < 1:
+            raise ValueError(f"horizon must be >= 1, got {T}")
+        mean_j, cov_j, vel_j, ll, valid = self.condition(obs, T)
+        lp = torch.log_softmax(ll, -1)  # uniform prior over the grid
+        w = lp.exp()
+        mean = torch.einsum("bj,bjtc->btc", w, mean_j)
+        vel = torch.einsum("bj,bjc->bc", w, vel_j)
+        d = mean_j - mean[:, None]
+        cov = torch.einsum("bj,bjst->bst", w, cov_j)[:, None] + torch.einsum("bj,bjsc,bjtc->bcst", w, d, d)
+        cov = 0.5 * (cov + cov.transpose(-1, -2))
+        speed = vel.norm(dim=-1)
+        x_axis = torch.tensor([1.0, 0.0], dtype=torch.float64, device=vel.device)
+        h = torch.where((speed > 0)[:, None], vel / speed.clamp_min(1e-300)[:, None], x_axis)
+        B = obs.shape[0]
+        # the posterior mean position at the last slot: mean at tau=dt minus dt times the velocity (exact for the IWP mean)
+        p0 = mean[:, 0] - self.dt * vel
+        zeros = torch.zeros(B, dtype=torch.float64, device=vel.device)
+        frame = HumanFrame(p0, vel, zeros, speed, _rotation_from_heading(h), zeros.to(torch.int64), valid)
+        feats = self._features(obs, valid, speed, h)
+        return BasePrediction(mean, cov, frame, feats, lp)
+
+    def frame(self, obs: torch.Tensor) -> HumanFrame:
+        """The heading frame of ``obs (B x T_obs x 2)`` (see :class:`HumanFrame`)."""
+        return self.base(obs, 1).frame
+
+    def _features(self, obs: torch.Tensor, valid: torch.Tensor, speed: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+        """``(B x F)`` head inputs: speed, speed², tanh of the along / cross-track acceleration of a
+        least-squares quadratic through the valid prefix rows (zero with fewer than 3), |tanh cross|."""
+        o = torch.nan_to_num(obs.to(torch.float64))
+        B, To, _ = o.shape
+        t = self.obs_times(To)
+        X = torch.stack([torch.ones_like(t), t, 0.5 * t.pow(2)], -1)  # To 3
+        W = valid.to(torch.float64)
+        XtWX = torch.einsum("ti,bt,tj->bij", X, W, X) + 1e-9 * torch.eye(3, dtype=torch.float64, device=o.device)
+        XtWz = torch.einsum("ti,bt,btc->bic", X, W, o)
+        coef = torch.linalg.solve(XtWX, XtWz)  # B 3 2
+        acc = torch.where((W.sum(-1) >= 3)[:, None], coef[:, 2], torch.zeros_like(coef[:, 2]))
+        a_al = (acc * h).sum(-1)
+        a_lat = h[:, 0] * acc[:, 1] - h[:, 1] * acc[:, 0]
+        lat = torch.tanh(a_lat)
+        return torch.stack([speed, speed.pow(2), torch.tanh(a_al), lat, lat.abs()], -1)
+
+    # ------------------------------------------------------------------ modes
+    def mode_offsets(self, horizon: int) -> torch.Tensor:
+        """``(K x horizon x 2)`` heading-frame offsets per unit speed (seconds; truncated or linearly
+        extrapolated beyond ``pred_len``)."""
+        c = self.offsets
+        if horizon <= self.pred_len:
+            return c[:, :horizon]
+        prev = c[:, -2] if self.pred_len > 1 else torch.zeros_like(c[:, -1])
+        rate = c[:, -1] - prev
+        extra = torch.arange(1, horizon - self.pred_len + 1, dtype=c.dtype, device=c.device)
+        return torch.cat([c, c[:, -1:, :] + extra[:, None] * rate[:, None, :]], 1)
+
+    def mode_logits(self, features: torch.Tensor) -> torch.Tensor:
+        """``(B x K)`` normalised log weights of the intention modes."""
+        return torch.log_softmax(features @ self.head_weight + self.head_bias, -1)
+
+    def covariance_scale(self) -> torch.Tensor:
+        """``(K,)`` factors ``g_k = 1 + exp(log_scale_k)`` of the base covariance: the Kalman floor is never undercut."""
+        return 1.0 + self.log_scale.exp()
+
+    def kick_variance(self, speed: torch.Tensor) -> torch.Tensor:
+        """``(B x K)`` variance of the velocity change at the last slot, ``a_k + b_k s²`` ((m/s)²)."""
+        k = self.log_kick.exp()
+        return k[:, 0] + k[:, 1] * speed[:, None].pow(2)
+
+    def mode_means(self, base: BasePrediction, horizon: int) -> torch.Tensor:
+        """``(B x K x T x 2)`` mode means: base mean plus ``s R(theta) c_k``."""
+        off = torch.einsum("bij,ktj->bkti", base.frame.rotation, self.mode_offsets(horizon))
+        return base.mean[:, None] + base.frame.speed[:, None, None, None] * off
+
+    def components(self, base: BasePrediction, horizon: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``logits (B x K)``, ``mean (B x K x T x 2)``, ``cov (B x K x 2 x T x T)`` of the intention modes
+        (``g_k C + (a_k + b_k s²) tau tau^T``)."""
+        tau = self.future_times(horizon)
+        beta = self.kick_variance(base.frame.speed)
+        scale = self.covariance_scale()[None, :, None, None, None]
+        cov = scale * base.cov[:, None] + beta[..., None, None, None] * (tau[:, None] * tau[None, :])
+        return self.mode_logits(base.features), self.mode_means(base, horizon), cov
+
+    # ------------------------------------------------------------------ goals
+    def _goal_means(self, fr: HumanFrame, goals: torch.Tensor, tau_fut: torch.Tensor) -> torch.Tensor:
+        """``(B x G x T x 2)`` goal-directed means from the frame's position and velocity."""
+        d = goals[None] - fr.p0[:, None]
+        dist = d.norm(dim=-1).clamp_min(1e-9)
+        u = d / dist[..., None]
+        s = fr.speed[:, None, None, None]
+        tb = max(self.goal_blend_time, 1e-6)
+        el = tau_fut[None, :].expand(fr.p0.shape[0], -1)
+        w = tb * (1 - torch.exp(-el / tb))
+        disp = w[:, None, :, None] * fr.velocity[:, None, None, :] + (el - w)[:, None, :, None] * s * u[:, :, None, :]
+        along = (disp * u[:, :, None, :]).sum(-1)
+        pos = fr.p0[:, None, None, :] + disp
+        return torch.where((along >= dist[..., None])[..., None], goals[None, :, None, :].expand_as(pos), pos)
+
+    def goal_log_posterior(
+        self, obs: torch.Tensor, goals: torch.Tensor, goal_prior: torch.Tensor | None = None, frame: HumanFrame | None = None
+    ) -> torch.Tensor:
+        """``(B x (G+1))`` log posterior over the goals and (last column) the egocentric modes.
+
+        ``log p(g | prefix) = log goal_rate + log prior_g + kappa cos(heading - dir_g) - log(2 pi I0(kappa))``;
+        fallback ``log(1 - goal_rate) - log 2 pi``; agents slower than ``min_speed`` get the prior.
+        """
+        resolved = self._resolve_goals(goals, goal_prior, None)
+        if resolved is None:
+            raise ValueError("goal_log_posterior needs a non-empty goal set")
+        fr = self.frame(obs) if frame is None else frame
+        return self._goal_log_posterior(fr, *resolved)
+
+    def _goal_log_posterior(self, fr: HumanFrame, g: torch.Tensor, lp: torch.Tensor) -> torch.Tensor:
+        d = g[None] - fr.p0[:, None]
+        dn = d / d.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+        h = fr.velocity / fr.speed.clamp_min(1e-12)[:, None]
+        cos = (dn * h[:, None]).sum(-1)
+        kappa = self.kappa.clamp_min(0.0)
+        moving = (fr.speed >= self.min_speed)[:, None]
+        log_vm = kappa * cos - (torch.log(torch.special.i0e(kappa)) + kappa) - _LOG_2PI
+        log_vm = torch.where(moving, log_vm, torch.full_like(log_vm, -_LOG_2PI))
+        rate = self.goal_rate.clamp(1e-6, 1 - 1e-6)
+        lg = rate.log() + lp[None] + log_vm
+        lf = (1 - rate).log() - _LOG_2PI + torch.zeros_like(lg[:, :1])
+        return torch.log_softmax(torch.cat([lg, lf], -1), -1)
+
+    @torch.no_grad()
+    def fit_goal_statistics(self, obs: torch.Tensor, goal_xy: torch.Tensor) -> tuple[float, float]:
+        """Learn ``goal_rate`` and the von Mises ``kappa`` from training prefixes and the goal
+        ``goal_xy (N x 2)`` each track ends at (``NaN`` where none)."""
+        has = torch.isfinite(goal_xy).all(-1)
+        rate = float(has.to(torch.float64).mean()) if has.numel() else 0.5
+        fr = self.frame(obs)
+        mv = has & (fr.speed >= self.min_speed)
+        kappa = float(self.kappa)
+        if bool(mv.any()):
+            d = goal_xy[mv].to(torch.float64) - fr.p0[mv]
+            far = d.norm(dim=-1) > 1e-6
+            cos = (d[far] / d[far].norm(dim=-1, keepdim=True) * fr.velocity[mv][far] / fr.speed[mv][far, None]).sum(-1)
+            if cos.numel():
+                kappa = _von_mises_kappa(float(cos.mean()))
+        self.goal_rate.fill_(min(max(rate, 1e-3), 1 - 1e-3))
+        self.kappa.fill_(kappa)
+        return float(self.goal_rate), float(self.kappa)
+
+    # ------------------------------------------------------------------ prediction
+    def predict(
+        self,
+        obs: torch.Tensor,
+        horizon: int | None = None,
+        goals: torch.Tensor | None = None,
+        *,
+        goal_prior: torch.Tensor | None = None,
+        scene: str | None = None,
+    ) -> GaussianMixture:
+        """The GP mixture over the next ``horizon`` positions of every agent.
+
+        Args:
+            obs: ``(B x T_obs x 2)`` observed world positions (metres), ``NaN`` rows = missing;
+                at least one valid row per agent.
+            horizon: ``T`` steps ahead (default ``pred_len``).
+            goals: ``(G x 2)`` goal set for this call (adds goal modes); else the goals stored
+                for ``scene``; else only the intention modes.
+            goal_prior: ``(G,)`` prior weights of ``goals`` (default uniform).
+            scene: name of a scene whose stored goals (:meth:`set_scene_goals`) to use.
+
+        Returns:
+            :class:`~gsc_torch.GaussianMixture`: batch ``(B,)``, ``K`` components (pruned ones
+            ``-inf``), channel-major means ``(B x K x 2T)``, block covariance ``(B x K x 2 x T x T)``.
+        """
+        logits, mean, cov = self._predict(obs, horizon, goals, goal_prior, scene)
+        return GaussianMixture(
+            logits.to(obs.dtype),
+            mean.transpose(-1, -2).reshape(*mean.shape[:2], -1).to(obs.dtype),
+            block_covariance=cov.to(obs.dtype),
+        )
+
+    forward = predict
+
+    def _predict(
+        self,
+        obs: torch.Tensor,
+        horizon: int | None,
+        goals: torch.Tensor | None,
+        goal_prior: torch.Tensor | None,
+        scene: str | None,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        T = self.pred_len if horizon is None else int(horizon)
+        resolved = self._resolve_goals(goals, goal_prior, scene)
+        with torch.no_grad():
+            base = self.base(obs, T)
+            logw, mean, cov = self.components(base, T)
+            if resolved is not None:
+                g, lp = resolved
+                post = self._goal_log_posterior(base.frame, g, lp)
+                G = g.shape[0]
+                gm = self._goal_means(base.frame, g, self.future_times(T))
+                mean = torch.cat([mean, gm], 1)
+                cov = torch.cat([cov, cov[:, :1].expand(-1, G, -1, -1, -1)], 1)
+                logw = torch.cat([logw + post[:, -1:], post[:, :G]], -1)
+            logits, keep = self._prune(logw)
+            B = mean.shape[0]
+            mean = mean.gather(1, keep[..., None, None].expand(B, -1, T, 2))
+            cov = cov.gather(1, keep[..., None, None, None].expand(B, -1, 2, T, T))
+        return logits, mean, cov
+
+    def _prune(self, logw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Normalise, prune below ``prune_threshold``, keep the top ``max_modes``."""
+        lw = torch.log_softmax(logw, -1)
+        k = min(self.max_modes, lw.shape[-1])
+        top, keep = lw.topk(k, dim=-1)
+        thr = math.log(self.prune_threshold) if self.prune_threshold > 0 else -math.inf
+        drop = top < thr
+        drop[:, 0] = False
+        return torch.log_softmax(top.masked_fill(drop, -math.inf), -1), keep
+
+    # ------------------------------------------------------------------ fitting / persistence
+    def fit(
+        self, obs: torch.Tensor, fut: torch.Tensor, max_iter: int = 30, steps: int = 1, generator: torch.Generator | None = None
+    ) -> list[float]:
+        """Plain-torch fit (no Lightning): see :func:`gsc_torch.models.human.fitting.fit_human_model`."""
+        from .fitting import fit_human_model
+
+        return fit_human_model(self, obs, fut, max_iter=max_iter, steps=steps, generator=generator)
+
+    def save(self, path: str | os.PathLike[str]) -> None:
+        """Write the plain checkpoint (:func:`~gsc_torch.models.human_checkpoint.save_checkpoint`)."""
+        from ..human_checkpoint import save_checkpoint
+
+        save_checkpoint(self, path)
+
+    @classmethod
+    def from_checkpoint(cls, path: str | os.PathLike[str], map_location: str | torch.device = "cpu") -> "HumanIntentModel":
+        """Load a model written by :meth:`save` (no Lightning needed)."""
+        from ..human_checkpoint import load_checkpoint
+
+        return load_checkpoint(path, map_location=map_location)
+
+    def extra_repr(self) -> str:
+        return (
+            f"num_modes={self.num_modes}, q={float(self.kernel.q.detach()):.4g}, r_levels={len(self.r_levels)}, max_modes={self.max_modes}, "
+            f"scenes_with_goals={sorted(self.scene_goals)}"
+        )
