@@ -53,7 +53,14 @@ rs = [r for r in s_all["radius_sweep"]]
 parts.append("Collision radius (headline run, excess collisions): Δ = " + ", ".join(
     f"{100 * r['excess_collision']['diff']:+.1f} [{100 * r['excess_collision']['low']:+.1f}, {100 * r['excess_collision']['high']:+.1f}] at {r['radius']:.2f} m" for r in rs) + " points.")
 text = Path(runs.get("text", "benchmarks/readme_crowd.md")).read_text()
-for k, v in dict(WALL=f"{wall(runs['all']):.0f}", HEADLINE=head, MULTI=multi, MULTIROW=multirow, ABL_WALL=f"{wall(runs['abl']):.0f}",
+dev = subprocess.run([sys.executable, "benchmarks/eval_tables.py", "--deviation", runs["all"]], capture_output=True, text=True, check=True).stdout
+rates = {}
+for line in dev.splitlines()[2:]:
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    rates[cells[1]] = cells[2]
+deviation = (f"excess collisions by quartile of μ, closest to farthest, {rates.get('csc_mixture_blend', '?')} % for CSC and "
+             f"{rates.get('gsc', '?')} % for GSC")
+for k, v in dict(DEVIATION=deviation, WALL=f"{wall(runs['all']):.0f}", HEADLINE=head, MULTI=multi, MULTIROW=multirow, ABL_WALL=f"{wall(runs['abl']):.0f}",
                  ABLATIONS=abl, REA_WALL=f"{wall(runs['rea']):.0f}", REACTIVE=reactive, SW_WALL=f"{wall(runs['sw']):.0f}",
                  SWEEP=" ".join(parts)).items():
     text = text.replace("{" + k + "}", v)
