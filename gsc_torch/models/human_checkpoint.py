@@ -120,6 +120,8 @@ def model_from_dict(data: Any, path: Any = "<dict>", map_location: str | torch.d
             raise _fail(path, f"shape mismatch for {k!r}: checkpoint {tuple(v.shape)}, model {tuple(ref.shape)}")
         if v.dtype != ref.dtype:
             raise _fail(path, f"dtype mismatch for {k!r}: checkpoint {v.dtype}, model {ref.dtype}")
+        if v.is_floating_point() and not bool(torch.isfinite(v).all()):
+            raise _fail(path, f"tensor {k!r} holds NaN or inf (a diverged fit or a damaged file)")
     model.load_state_dict(state, strict=True)
     goals = data.get("scene_goals", {})
     if not isinstance(goals, dict):
@@ -130,6 +132,8 @@ def model_from_dict(data: Any, path: Any = "<dict>", map_location: str | torch.d
         g, lp = entry["goals"], entry["log_prior"]
         if not (isinstance(g, torch.Tensor) and isinstance(lp, torch.Tensor)) or g.dim() != 2 or g.shape[-1] != 2 or lp.shape != g.shape[:1]:
             raise _fail(path, f"scene_goals[{scene!r}] has bad shapes (goals must be (G x 2), log_prior (G,))")
+        if not bool(torch.isfinite(g).all()) or bool(torch.isnan(lp).any()):
+            raise _fail(path, f"scene_goals[{scene!r}] holds NaN or inf")
         model.scene_goals[str(scene)] = (g.to(torch.float64), lp.to(torch.float64))
     model.checkpoint_meta = dict(data.get("meta", {}))  # type: ignore[attr-defined]
     # no .eval(): the model has no train/eval-dependent layers, and gpytorch constraints share
@@ -152,5 +156,12 @@ def load_checkpoint(path: str | os.PathLike[str], map_location: str | torch.devi
     try:
         data = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as e:  # truncated zip, pickle refused by weights_only, garbage
-        raise _fail(path, f"cannot be read ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})") from e
+        import pickle
+
+        if isinstance(e, pickle.UnpicklingError):
+            problem = ("holds Python objects other than tensors and plain values; gsc_torch reads only such plain "
+                       "checkpoints (write one with gsc-train or save_checkpoint)")
+        else:
+            problem = f"cannot be read: truncated, damaged or not a torch file ({type(e).__name__})"
+        raise _fail(path, problem) from None
     return model_from_dict(data, path, map_location)

@@ -297,6 +297,20 @@ def test_corrupt_checkpoints_raise_checkpoint_error(fitted: HumanIntentModel, tm
     with pytest.raises(CheckpointError, match="no such file"):
         load_checkpoint(tmp_path / "absent.pt")
     assert issubclass(CheckpointError, ValueError)
+    # NaN parameters (a diverged fit) are refused at load, naming the file and the tensor
+    st = dict(data["state"])
+    name = next(k for k, v in st.items() if v.is_floating_point())
+    st[name] = torch.full_like(st[name], float("nan"))
+    with pytest.raises(CheckpointError, match=rf"nan.pt.*tensor '{name}' holds NaN"):
+        load_checkpoint(write("nan.pt", {**data, "state": st}))
+    # random bytes, and a pickle of an arbitrary object: a named error that never advises
+    # loading with weights_only=False
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(bytes(range(256)) * 8)
+    for bad in (junk, trunc, write("object.pt", {**data, "extra": Path("x")})):
+        with pytest.raises(CheckpointError) as info:
+            load_checkpoint(bad)
+        assert "weights_only" not in str(info.value) and bad.name in str(info.value)
 
 
 def test_shipped_checkpoint_loads_and_is_small() -> None:
