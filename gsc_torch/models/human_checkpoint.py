@@ -120,7 +120,8 @@ def model_from_dict(data: Any, path: Any = "<dict>", map_location: str | torch.d
             raise _fail(path, f"shape mismatch for {k!r}: checkpoint {tuple(v.shape)}, model {tuple(ref.shape)}")
         if v.dtype != ref.dtype:
             raise _fail(path, f"dtype mismatch for {k!r}: checkpoint {v.dtype}, model {ref.dtype}")
-        if v.is_floating_point() and not bool(torch.isfinite(v).all()):
+        bound = k.endswith(("lower_bound", "upper_bound"))  # a constraint's bound may be infinite
+        if v.is_floating_point() and (bool(torch.isnan(v).any()) or (not bound and not bool(torch.isfinite(v).all()))):
             raise _fail(path, f"tensor {k!r} holds NaN or inf (a diverged fit or a damaged file)")
     model.load_state_dict(state, strict=True)
     goals = data.get("scene_goals", {})

@@ -97,7 +97,7 @@ def test_a_converted_real_recording_gives_the_native_episodes_and_beliefs(tmp_pa
             "reader": {"columns": {"t": "stamp", "agent": "person", "x": "px_mm", "y": "py_mm"}}}
     kw = dict(stride=10, max_episodes_per_scene=None, robot_goal="destinations")
     native = CrowdReplayScenario(["zara1"], ConstantTurnHumanModel(), DetourRobotModel(), **kw)
-    mine = CrowdReplayScenario(logs=[spec], max_gap=0.45, human_model=ConstantTurnHumanModel(), robot_model=DetourRobotModel(), **kw)
+    mine = CrowdReplayScenario([], ConstantTurnHumanModel(), DetourRobotModel(), logs=[spec], max_gap=0.45, **kw)
     native.setup(RunContext(data_root=str(root)))
     mine.setup(RunContext())
     a = {(sp.info["agent"], sp.info["t0"]): sp for sp in native.episodes()}

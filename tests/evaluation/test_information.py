@@ -176,6 +176,7 @@ plots: false
 scenarios:
   - class_path: gsc_torch.evaluation.CrowdReplayScenario
     init_args:
+      scenes: []
       logs:
         - {{path: {tmp_path / 'lab.csv'}, unit_scale: 0.001, reader: {{columns: {{t: time, agent: who, x: x_mm, y: y_mm}}}}}}
       stride: 6

@@ -299,7 +299,7 @@ def test_corrupt_checkpoints_raise_checkpoint_error(fitted: HumanIntentModel, tm
     assert issubclass(CheckpointError, ValueError)
     # NaN parameters (a diverged fit) are refused at load, naming the file and the tensor
     st = dict(data["state"])
-    name = next(k for k, v in st.items() if v.is_floating_point())
+    name = next(k for k, v in st.items() if v.is_floating_point() and not k.endswith("_bound"))
     st[name] = torch.full_like(st[name], float("nan"))
     with pytest.raises(CheckpointError, match=rf"nan.pt.*tensor '{name}' holds NaN"):
         load_checkpoint(write("nan.pt", {**data, "state": st}))

@@ -134,7 +134,8 @@ class CrowdReplayScenario(Scenario):
     the operator's whole track.
 
     Args:
-        scenes: ETH/UCY scene names (``eth``, ``hotel``, ``univ``, ``zara1``, ``zara2``, ...).
+        scenes: ETH/UCY scene names (``eth``, ``hotel``, ``univ``, ``zara1``, ``zara2``, ...); may be
+            empty (``[]``) when ``logs`` are given.
         logs: your own recordings (:class:`~gsc_torch.data.logs.LogSpec`: path or glob, format,
             units, reader settings), each its own scene, put on the ``dt`` grid (gaps up to
             ``max_gap`` interpolated, longer ones split a track).
@@ -171,9 +172,9 @@ class CrowdReplayScenario(Scenario):
 
     def __init__(
         self,
-        scenes: Sequence[str] = (),
-        human_model: nn.Module | None = None,
-        robot_model: nn.Module | None = None,
+        scenes: Sequence[str],
+        human_model: nn.Module,
+        robot_model: nn.Module,
         name: str | None = None,
         logs: Sequence[LogSpec] | None = None,
         max_gap: float | None = None,
@@ -200,9 +201,7 @@ class CrowdReplayScenario(Scenario):
     ) -> None:
         super().__init__(name)
         if not scenes and not logs:
-            raise ValueError("give scenes (ETH/UCY scene names) or logs (your own recordings), or both")
-        if human_model is None or robot_model is None:
-            raise ValueError("human_model and robot_model are required")
+            raise ValueError("give scenes (ETH/UCY scene names) or logs (your own recordings, with scenes: []), or both")
         if not hasattr(human_model, "predict"):
             raise TypeError(f"human_model {type(human_model).__name__} has no predict(obs, horizon) method")
         for k, v, lo in (("stride", stride, 1), ("obs_len", obs_len, 2), ("horizon", horizon, 1), ("robot_batch_size", robot_batch_size, 1),
