@@ -21,12 +21,18 @@ def summ(run):
 
 head = tables(runs["all"], "--subset", "all")
 s_all = summ(runs["all"])
-pooled_multi = [r for r in s_all["headline"] if r["scene"] == "pooled" and r["subset"] == "both multimodal"][0]
 pooled_all = [r for r in s_all["headline"] if r["scene"] == "pooled" and r["subset"] == "all"][0]
-f = pooled_multi["failure"]
-multi = f"{pooled_multi['n']:,} of {pooled_all['n']:,} ({100 * pooled_multi['n'] / pooled_all['n']:.0f} %)"
-multirow = (f"C_CSC {100 * f['mean_a']:.1f} %, C_GSC {100 * f['mean_b']:.1f} %, Δ {100 * f['diff']:+.1f} "
-            f"[{100 * f['low']:+.1f}, {100 * f['high']:+.1f}] points, p = {f['p_value']:.2g}")
+multi_rows = [r for r in s_all["headline"] if r["scene"] == "pooled" and r["subset"] == "both multimodal"]
+if multi_rows:
+    pooled_multi = multi_rows[0]
+    f = pooled_multi["failure"]
+    multi = (f"Both beliefs multimodal (the paper's case): {pooled_multi['n']:,} of the {pooled_all['n']:,} episodes "
+             f"({100 * pooled_multi['n'] / pooled_all['n']:.0f} %); on that subset C_CSC {100 * f['mean_a']:.1f} %, "
+             f"C_GSC {100 * f['mean_b']:.1f} %, Δ {100 * f['diff']:+.1f} [{100 * f['low']:+.1f}, {100 * f['high']:+.1f}] points, "
+             f"p = {f['p_value']:.2g}.")
+else:
+    multi = (f"Both beliefs multimodal (the paper's case): none of the {pooled_all['n']:,} episodes — the human "
+             "belief has one intention in every one of them (see below).")
 abl = tables(runs["abl"], "--pooled", "--subset", "all")
 rea = summ(runs["rea"])
 lines = ["| arbiter | failure % [95% CI] | excess coll. % | freeze % | stops (any step) % | μ (m) | progress (m) | Δ C_CSC−C_arbiter pts [95% CI] | p |",
@@ -60,7 +66,7 @@ for line in dev.splitlines()[2:]:
     rates[cells[1]] = cells[2]
 deviation = (f"excess collisions by quartile of μ, closest to farthest, {rates.get('csc_mixture_blend', '?')} % for CSC and "
              f"{rates.get('gsc', '?')} % for GSC")
-for k, v in dict(DEVIATION=deviation, WALL=f"{wall(runs['all']):.0f}", HEADLINE=head, MULTI=multi, MULTIROW=multirow, ABL_WALL=f"{wall(runs['abl']):.0f}",
+for k, v in dict(DEVIATION=deviation, WALL=f"{wall(runs['all']):.0f}", HEADLINE=head, MULTI=multi, ABL_WALL=f"{wall(runs['abl']):.0f}",
                  ABLATIONS=abl, REA_WALL=f"{wall(runs['rea']):.0f}", REACTIVE=reactive, SW_WALL=f"{wall(runs['sw']):.0f}",
                  SWEEP=" ".join(parts)).items():
     text = text.replace("{" + k + "}", v)
