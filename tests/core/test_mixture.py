@@ -8,8 +8,7 @@ import pytest
 import torch
 from torch.distributions import MultivariateNormal
 
-from gsc_torch import GaussianMixture, InvalidMixtureError, NotPSDError, NumericalWarning
-from gsc_torch import flatten_trajectory, unflatten_trajectory
+from gsc_torch import GaussianMixture, InvalidMixtureError, NotPSDError, NumericalWarning, flatten_trajectory, unflatten_trajectory
 from gsc_torch.testing import assert_close, random_mixture, random_spd
 
 

@@ -13,10 +13,10 @@ from gsc_torch.models import (  # imports gpytorch quietly (see gsc_torch.models
     CheckpointError,
     HumanIntentModel,
     HumanIntentTracker,
+    integrated_wiener_covariance,
     kmeans,
     load_checkpoint,
     save_checkpoint,
-    integrated_wiener_covariance,
     synthetic_walks,
 )
 from gsc_torch.models.human import init_modes, mixture_nll, precompute

@@ -17,7 +17,6 @@ from gsc_torch.training import (
     ExportHumanModel,
     HumanIntentLightningModule,
     TrajectoryDataModule,
-    constant_velocity,
     fit_human_model,
     main,
     mixture_metrics,
