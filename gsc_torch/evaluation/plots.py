@@ -26,15 +26,20 @@ import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 
 from .. import GSCArbiter, unflatten_trajectory  # noqa: E402
-from .metrics import MetricConfig  # noqa: E402
-from .summary import paired_rows  # noqa: E402
 
 if TYPE_CHECKING:
     from .runner import Evaluation
 
-__all__ = ["draw_all", "plot_scene", "plot_metrics", "plot_radius_sweep", "plot_parameter_sweep", "pick_examples"]
+__all__ = ["save_figure", "draw_all", "plot_scene", "plot_metrics", "plot_radius_sweep", "plot_parameter_sweep", "pick_examples"]
 
 _COLOURS = ["tab:green", "tab:blue", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan"]
+
+
+def save_figure(fig: Any, path: Path, dpi: int = 110) -> None:
+    """Lay out, write and close a figure (no figure stays open)."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
 
 
 def pick_examples(records: Sequence[dict[str, Any]], scenario: str, gsc: str | None, baseline: str | None, n: int) -> list[str]:
@@ -124,9 +129,7 @@ def plot_scene(batch: Any, rollouts: dict[str, Any], title: str, path: Path, gsc
     ax.set_ylabel("y (m)")
     ax.legend(fontsize=6.5, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, framealpha=0.9)
     ax.grid(alpha=0.2)
-    fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    save_figure(fig, path, dpi=130)
 
 
 def plot_metrics(tables: dict[str, Any], scenario: str, path: Path) -> bool:
@@ -158,9 +161,7 @@ def plot_metrics(tables: dict[str, Any], scenario: str, path: Path) -> bool:
         ax.set_title(label, fontsize=9)
         ax.grid(axis="y", alpha=0.3)
     fig.suptitle(f"{scenario} ({rows[0]['scene']}, 95% pedestrian-clustered intervals)", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
     return True
 
 
@@ -186,9 +187,7 @@ def plot_radius_sweep(tables: dict[str, Any], scenario: str, path: Path) -> bool
     ax.set_title(f"{scenario}: collision radius sweep (95% clustered CI)", fontsize=9)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
     return True
 
 
@@ -204,39 +203,36 @@ def plot_parameter_sweep(xs: Sequence[float], diffs: Sequence[dict], xlabel: str
     ax.set_ylabel("C_CSC − C_GSC (points; > 0: GSC fails less)")
     ax.set_title(title, fontsize=9)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
-def _sweeps(ev: "Evaluation", records: Sequence[dict[str, Any]], out: Path) -> list[str]:
-    """Agreement-level and goal-noise sweeps, where the run holds several values."""
+def _sweeps(ev: "Evaluation", tables: dict[str, Any], out: Path) -> list[str]:
+    """Agreement-level and goal-noise sweeps, where the run holds several values.
+
+    Reads the paired differences the summary already computed: each GSC arbiter against the
+    baseline (``tables["arbiters"]``, first scenario) and GSC against the baseline per
+    scenario (``tables["headline"]``, all episodes pooled).
+    """
     files: list[str] = []
-    cfg: MetricConfig = ev.metrics
-    csc = ev.baseline
-    if csc is None:
+    if ev.baseline is None:
         return files
     gscs = {n: float(a.agreement_level) for n, a in ev.arbiters.items() if isinstance(a, GSCArbiter) and float(a.agreement_level) > 0}
     first_scen = ev.scenarios[0].name
     if len(set(gscs.values())) >= 2:
-        recs = [r for r in records if r["scenario"] == first_scen]
-        xs, ds = [], []
-        for n, level in gscs.items():
-            rows = [r for r in paired_rows(recs, gsc=n, csc=csc, config=cfg) if r["subset"] == "all"]
-            if rows:
-                xs.append(level)
-                ds.append(rows[-1]["failure"])
+        by_arb = {r["arbiter"]: r for r in tables.get("arbiters", []) if r["scenario"] == first_scen and r.get("vs_baseline")}
+        xs = [level for n, level in gscs.items() if n in by_arb]
+        ds = [by_arb[n]["vs_baseline"] for n in gscs if n in by_arb]
         if len(xs) >= 2:
             plot_parameter_sweep(xs, ds, "GSC agreement level", f"{first_scen}: agreement level sweep", out / "sweep_agreement.png", log=True)
             files.append("sweep_agreement.png")
-    noisy = [(s.name, float(getattr(s, "goal_noise", 0.0))) for s in ev.scenarios if getattr(s, "robot_goal", None) == "destination_known"]
-    if ev.gsc and len({v for _, v in noisy}) >= 2:
-        xs, ds = [], []
-        for name, level in noisy:
-            rows = [r for r in paired_rows([r for r in records if r["scenario"] == name], gsc=ev.gsc, csc=csc, config=cfg) if r["subset"] == "all"]
-            if rows:
-                xs.append(level)
-                ds.append(rows[-1]["failure"])
+    noisy = {s.name: float(getattr(s, "goal_noise", 0.0)) for s in ev.scenarios if getattr(s, "robot_goal", None) == "destination_known"}
+    if len(set(noisy.values())) >= 2:
+        pooled = {}
+        for r in tables.get("headline", []):  # the last all-episodes row of a scenario is its pooled one
+            if r["subset"] == "all" and r["scenario"] in noisy:
+                pooled[r["scenario"]] = r["failure"]
+        xs = [noisy[n] for n in pooled]
+        ds = list(pooled.values())
         if len(xs) >= 2:
             plot_parameter_sweep(xs, ds, "error of the known destination (m, per axis)", "goal noise sweep", out / "sweep_goal_noise.png")
             files.append("sweep_goal_noise.png")
@@ -266,5 +262,5 @@ def draw_all(ev: "Evaluation", records: Sequence[dict[str, Any]], tables: dict[s
             name = f"scene_{scenario.name}_{i}.png"
             plot_scene(batch, rollouts, title, out / name, gsc_name=ev.gsc if isinstance(ev.arbiters.get(ev.gsc or ""), GSCArbiter) else None)
             files.append(name)
-    files += _sweeps(ev, records, out)
+    files += _sweeps(ev, tables, out)
     return files

@@ -146,11 +146,9 @@ def read_predictions(path: str | Path) -> list[dict[str, Any]]:
 
 
 def _plot(r: dict[str, Any], path: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from matplotlib.patches import Ellipse
+
+    from .plots import plt, save_figure  # pyplot with the Agg backend set
 
     fig, ax = plt.subplots(figsize=(7.0, 6.0))
     obs = torch.tensor(r["observed"])
@@ -167,14 +165,12 @@ def _plot(r: dict[str, Any], path: Path) -> Path:
         sy = torch.tensor(cov[1]).diagonal().clamp_min(0).sqrt()
         for t in range(m.shape[0]):
             for n_sigma, a in ((1, 0.25), (2, 0.1)):
-                ax.add_patch(Ellipse(m[t].tolist(), 2 * n_sigma * float(sx[t]), 2 * n_sigma * float(sy[t]), color=c, alpha=a * wk, lw=0))
+                ax.add_patch(Ellipse((float(m[t, 0]), float(m[t, 1])), 2 * n_sigma * float(sx[t]), 2 * n_sigma * float(sy[t]), color=c, alpha=a * wk, lw=0))
     ax.set_aspect("equal")
     ax.set_title(f"{r['recording']} agent {r['agent']} at t0 = {r['t0']:.1f} s (ellipses: 1σ, 2σ)", fontsize=9)
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
     return path
 
 

@@ -72,8 +72,13 @@ def _vals(eps: dict[str, dict[str, dict]], keys: Sequence[str], arbiter: str, fi
     return out
 
 
+def _episode(eps: dict[str, dict[str, dict]], key: str) -> dict[str, Any]:
+    """Any one record of an episode: its arbiter-independent fields (beliefs, cluster, goal)."""
+    return next(iter(eps[key].values()))
+
+
 def _clusters(eps: dict[str, dict[str, dict]], keys: Sequence[str]) -> list[str]:
-    return [str(next(iter(eps[k].values())).get("cluster", k)) for k in keys]
+    return [str(_episode(eps, k).get("cluster", k)) for k in keys]
 
 
 def _mean(xs: Sequence[float]) -> float:
@@ -97,7 +102,7 @@ def paired_rows(records: Sequence[dict[str, Any]], *, gsc: str, csc: str, config
         if not keys:
             continue
         fail = _pd(eps, keys, csc, gsc, "failure", config)
-        first = next(iter(eps[keys[0]].values()))
+        first = _episode(eps, keys[0])
         rows.append({
             "scenario": sc, "scene": scene, "subset": subset, "n": fail.n, "pedestrians": fail.clusters,
             "robot_goal": first.get("robot_goal"), "oracle": bool(first.get("oracle")), "crowd": first.get("crowd", "replay"),
@@ -109,10 +114,10 @@ def paired_rows(records: Sequence[dict[str, Any]], *, gsc: str, csc: str, config
             "mean_dist_human": _pd(eps, keys, csc, gsc, "mean_dist_human", config).as_dict(),
             "progress": _pd(eps, keys, csc, gsc, "progress", config).as_dict(),
             "gsc_stop": _mean(_vals(eps, keys, gsc, "stop")),
-            "human_collision": _mean([float(bool(next(iter(eps[k].values())).get("human_collision"))) for k in keys]),
-            "both_multimodal": _mean([float(bool(next(iter(eps[k].values())).get("both_multimodal"))) for k in keys]),
-            "modes_robot_gt1": _mean([float((next(iter(eps[k].values())).get("modes_robot") or 0) > 1) for k in keys]),
-            "modes_human_gt1": _mean([float((next(iter(eps[k].values())).get("modes_human") or 0) > 1) for k in keys]),
+            "human_collision": _mean([float(bool(_episode(eps, k).get("human_collision"))) for k in keys]),
+            "both_multimodal": _mean([float(bool(_episode(eps, k).get("both_multimodal"))) for k in keys]),
+            "modes_robot_gt1": _mean([float((_episode(eps, k).get("modes_robot") or 0) > 1) for k in keys]),
+            "modes_human_gt1": _mean([float((_episode(eps, k).get("modes_human") or 0) > 1) for k in keys]),
             "overhead_s": _mean(_vals(eps, keys, gsc, "time_per_problem_s")) - _mean(_vals(eps, keys, csc, "time_per_problem_s")),
         })
     return rows
@@ -147,7 +152,7 @@ def radius_sweep(records: Sequence[dict[str, Any]], *, gsc: str, csc: str, confi
         if not keys:
             continue
         cl = _clusters(eps, keys)
-        raw = [next(iter(eps[k].values())).get("human_min_person_distance") for k in keys]
+        raw = [_episode(eps, k).get("human_min_person_distance") for k in keys]
         hd = [math.inf if v is None else float(v) for v in raw]
         d_csc = [math.inf if math.isnan(v) else v for v in _vals(eps, keys, csc, "min_person_distance")]
         d_gsc = [math.inf if math.isnan(v) else v for v in _vals(eps, keys, gsc, "min_person_distance")]

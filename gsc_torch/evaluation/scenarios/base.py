@@ -1,18 +1,6 @@
-"""The scenario interface: episodes, built batches, rollouts.
-
-A scenario enumerates its episodes (:meth:`Scenario.episodes`, deterministic order, one
-:class:`EpisodeSpec` each), builds a batch of them at once (:meth:`Scenario.build` ->
-:class:`EpisodeBatch`: the human and robot beliefs, the human's path, the people and obstacles)
-and turns an arbiter into a shared path for the whole batch (:meth:`Scenario.rollout`).
-
-The scenarios (one module each): :mod:`.fork` (the paper's Fig. 5 and the irreconcilable case),
-:mod:`.crowd` (Sec. VI crowd replay on real recordings, and degraded teleoperation),
-:mod:`.closed_loop` (the platform executes the shared command; the crowd replays or reacts).
-
-Shapes: ``B`` episodes, ``T`` waypoints (``horizon``), ``M`` people, ``N`` obstacles,
-``D = 2T`` channel-major (see :mod:`gsc_torch.mixture`). Paths include the start:
-``(B x (T+1) x 2)`` at times ``t0 + k dt``.
-"""
+"""The scenario interface: episodes (:class:`EpisodeSpec`), built batches (:class:`EpisodeBatch`),
+rollouts (:class:`Rollout`) and :class:`Scenario`; shapes and the scenarios themselves are described
+in the package docstring (:mod:`gsc_torch.evaluation.scenarios`)."""
 
 from __future__ import annotations
 
@@ -32,6 +20,7 @@ __all__ = [
     "RunContext",
     "Scenario",
     "episode_seed",
+    "check_numbers",
     "retime",
     "cat_mixtures",
 ]
@@ -167,6 +156,18 @@ def retime(paths: torch.Tensor, start: torch.Tensor, speed: torch.Tensor, dt: fl
     p0 = pts.gather(2, (j - 1)[..., None].expand(B, K, T, 2))
     p1 = pts.gather(2, j[..., None].expand(B, K, T, 2))
     return p0 + f * (p1 - p0)
+
+
+def check_numbers(*, positive: dict[str, Any] | None = None, nonnegative: dict[str, Any] | None = None) -> None:
+    """Raise a ValueError naming the first setting that is not a finite number ``> 0`` (``positive``)
+    or ``>= 0`` (``nonnegative``); ``None`` values are skipped (optional settings)."""
+    import math
+
+    for bound, group in ((">", positive or {}), (">=", nonnegative or {})):
+        for k, v in group.items():
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and (v > 0 if bound == ">" else v >= 0)
+            if v is not None and not ok:
+                raise ValueError(f"{k} must be a finite number {bound} 0, got {v!r}")
 
 
 def episode_seed(key: str, seed: int) -> int:

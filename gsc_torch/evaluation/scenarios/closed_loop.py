@@ -14,7 +14,7 @@ from typing import Any, Literal, Sequence
 import torch
 
 from ... import Arbiter, flatten_trajectory, unflatten_trajectory
-from .base import EpisodeBatch, EpisodeSpec, Rollout, _arbitrate, episode_seed
+from .base import EpisodeBatch, EpisodeSpec, Rollout, _arbitrate, check_numbers, episode_seed
 from .crowd import CrowdReplayScenario
 
 __all__ = ["ClosedLoopScenario", "SocialForceCrowd"]
@@ -166,8 +166,8 @@ class ClosedLoopScenario(CrowdReplayScenario):
         super().__init__(*args, **kwargs)
         if not isinstance(steps, int) or steps < 1:
             raise ValueError(f"steps must be an int >= 1, got {steps!r}")
-        if not lookahead > 0 or not operator_noise >= 0:
-            raise ValueError(f"need lookahead > 0 and operator_noise >= 0; got {lookahead}, {operator_noise}")
+        check_numbers(positive=dict(lookahead=lookahead, platform_max_speed=platform_max_speed),
+                      nonnegative=dict(operator_noise=operator_noise))
         if crowd not in ("replay", "social_force"):
             raise ValueError(f"crowd must be 'replay' or 'social_force', got {crowd!r}")
         if crowd == "social_force" and self.crowd_forecast == "recorded":
@@ -176,8 +176,6 @@ class ClosedLoopScenario(CrowdReplayScenario):
         unknown = set(sf) - {"tau", "oversampling", "v0", "sigma", "default_speed"}
         if unknown:
             raise ValueError(f"social_force: unknown keys {sorted(unknown)}")
-        if not (isinstance(platform_max_speed, (int, float)) and platform_max_speed > 0):
-            raise ValueError(f"platform_max_speed must be a number > 0, got {platform_max_speed!r}")
         self.steps, self.lookahead, self.operator_noise = steps, lookahead, operator_noise
         self.platform_max_speed = float(platform_max_speed)
         self.crowd, self.social_force = crowd, sf

@@ -35,7 +35,7 @@ from ..beliefs import (
     recent_velocity,
     sub_goal,
 )
-from .base import EpisodeBatch, EpisodeSpec, RunContext, Scenario, cat_mixtures, episode_seed, retime
+from .base import EpisodeBatch, EpisodeSpec, RunContext, Scenario, cat_mixtures, check_numbers, episode_seed, retime
 
 __all__ = ["CrowdReplayScenario", "DegradedTeleopScenario", "RobotGoal", "ROBOT_GOALS", "ORACLE_GOALS"]
 
@@ -98,12 +98,6 @@ def _scene_table(rec: Any, scene: str, dt: float, windows: Any) -> _SceneTable:
         pos[g[ok], a, 1] = ys[ok]
     ends = np.stack([np.asarray(tr.xy[-1], dtype=np.float64) for tr in rec.tracks.values()]) if agents else np.zeros((0, 2))
     return _SceneTable(rec.name, scene, agents, t_first, sub, pos, windows, ends)
-
-
-def _check_positive(**kw: Any) -> None:
-    for k, v in kw.items():
-        if v is not None and not (isinstance(v, (int, float)) and v > 0 and np.isfinite(v)):
-            raise ValueError(f"{k} must be a finite number > 0, got {v!r}")
 
 
 class CrowdReplayScenario(Scenario):
@@ -211,26 +205,22 @@ class CrowdReplayScenario(Scenario):
                 raise ValueError(f"{k} must be an int >= {lo}, got {v!r}")
         if max_episodes_per_scene is not None and (not isinstance(max_episodes_per_scene, int) or max_episodes_per_scene < 1):
             raise ValueError(f"max_episodes_per_scene must be an int >= 1 or null, got {max_episodes_per_scene!r}")
-        _check_positive(dt=dt, planner_range=planner_range, min_reach_speed=min_reach_speed)
+        check_numbers(positive=dict(dt=dt, planner_range=planner_range, min_reach_speed=min_reach_speed),
+                      nonnegative=dict(goal_noise=goal_noise, min_speed=min_speed))
         if crowd_forecast not in ("constant_velocity", "recorded", "static"):
             raise ValueError(f"crowd_forecast must be constant_velocity, recorded or static, got {crowd_forecast!r}")
         if robot_speed not in ("planner", "operator") or not 1 <= speed_window < obs_len:
             raise ValueError(f"robot_speed must be planner or operator and 1 <= speed_window < obs_len; got {robot_speed!r}, {speed_window}")
         if robot_goal not in ROBOT_GOALS:
             raise ValueError(f"robot_goal must be one of {list(ROBOT_GOALS)}, got {robot_goal!r}")
-        if not (goal_noise >= 0 and np.isfinite(goal_noise)):
-            raise ValueError(f"goal_noise must be a finite number >= 0, got {goal_noise!r}")
         if not 0.0 <= destination_split < 1.0:
             raise ValueError(f"destination_split must lie in [0, 1), got {destination_split!r}")
         if robot_goal == "destinations" and destination_split <= 0.0:
             raise ValueError("robot_goal 'destinations' needs destination_split > 0 (the destinations' training split)")
-        if not 0.0 <= min_speed:
-            raise ValueError(f"min_speed must be >= 0, got {min_speed!r}")
         if not 0.0 <= min_destination_weight < 1.0:
             raise ValueError(f"min_destination_weight must lie in [0, 1), got {min_destination_weight!r}")
         self.logs = [LogSpec(**x) if isinstance(x, dict) else x for x in (logs or [])]
-        if max_gap is not None and not (isinstance(max_gap, (int, float)) and max_gap > 0):
-            raise ValueError(f"max_gap must be a number of seconds > 0 or null, got {max_gap!r}")
+        check_numbers(positive=dict(max_gap=max_gap))
         self.max_gap = max_gap
         self.scenes = list(scenes)
         self.human_model, self.robot_model = human_model, robot_model

@@ -10,7 +10,7 @@ import torch
 
 from ... import GaussianMixture, flatten_trajectory, unflatten_trajectory
 from ..intent import trajectory_covariance
-from .base import EpisodeBatch, EpisodeSpec, Scenario, episode_seed
+from .base import EpisodeBatch, EpisodeSpec, Scenario, check_numbers, episode_seed
 
 __all__ = ["ObstacleForkScenario"]
 
@@ -69,14 +69,10 @@ class ObstacleForkScenario(Scenario):
                 raise ValueError(f"{who} must be [w_L, w_R], non-negative, not both zero; got {list(w)}")
         if not isinstance(horizon, int) or horizon < 1:
             raise ValueError(f"horizon must be an int >= 1, got {horizon!r}")
-        for k, v in (("human_sigma", human_sigma), ("robot_sigma", robot_sigma), ("distance", distance), ("dt", dt),
-                     ("length_scale", length_scale)):
-            if not (isinstance(v, (int, float)) and v > 0 and math.isfinite(v)):
-                raise ValueError(f"{k} must be a finite number > 0, got {v!r}")
-        for k, v in (("human_offset", human_offset), ("robot_offset", robot_offset), ("obstacle_radius", obstacle_radius),
-                     ("jitter", jitter)):
-            if not (isinstance(v, (int, float)) and v >= 0 and math.isfinite(v)):
-                raise ValueError(f"{k} must be a finite number >= 0, got {v!r}")
+        check_numbers(
+            positive=dict(human_sigma=human_sigma, robot_sigma=robot_sigma, distance=distance, dt=dt, length_scale=length_scale),
+            nonnegative=dict(human_offset=human_offset, robot_offset=robot_offset, obstacle_radius=obstacle_radius, jitter=jitter),
+        )
         self.human_weights, self.robot_weights = list(map(float, human_weights)), list(map(float, robot_weights))
         self.human_offset, self.robot_offset = human_offset, robot_offset
         self.human_sigma, self.robot_sigma = human_sigma, robot_sigma
