@@ -41,7 +41,7 @@ data:
   test_scene: null   # train on eth, hotel, univ, zara1, zara2, zara3, uni_examples
   data_root: null
   obs_len: 8
-  pred_len: 12
+  horizon: 12
   dt: 0.4
   include_extras: true
   eval_batch_size: 4096

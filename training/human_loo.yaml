@@ -44,7 +44,7 @@ data:
   test_scene: eth
   data_root: null
   obs_len: 8
-  pred_len: 12
+  horizon: 12
   dt: 0.4
   include_extras: true
   eval_batch_size: 4096

@@ -12,7 +12,7 @@ __all__ = ["synthetic_walks"]
 def synthetic_walks(
     n: int,
     obs_len: int = 8,
-    pred_len: int = 12,
+    horizon: int = 12,
     dt: float = 0.4,
     noise: float = 0.02,
     generator: torch.Generator | None = None,
@@ -25,10 +25,10 @@ def synthetic_walks(
     Gaussian position noise ``noise`` (m).
 
     Returns:
-        ``obs (n x obs_len x 2)``, ``fut (n x pred_len x 2)``.
+        ``obs (n x obs_len x 2)``, ``fut (n x horizon x 2)``.
     """
     g = generator if generator is not None else torch.Generator().manual_seed(0)
-    L = obs_len + pred_len
+    L = obs_len + horizon
     t = torch.arange(L, dtype=torch.float64) * dt
     p0 = (torch.rand(n, 2, generator=g, dtype=torch.float64) - 0.5) * 20
     speed = torch.rand(n, generator=g, dtype=torch.float64) * 1.8

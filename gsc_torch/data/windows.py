@@ -1,6 +1,6 @@
 """Fixed-length observation / prediction windows cut from a :class:`Recording`, and crowd look-ups.
 
-:func:`extract_windows` cuts every track into ``obs_len + pred_len`` consecutive points spaced
+:func:`extract_windows` cuts every track into ``obs_len + horizon`` consecutive points spaced
 ``dt`` apart (the usual ETH/UCY protocol is 8 observed and 12 predicted steps at 0.4 s). Only real
 samples are used: a window never spans a gap unless ``max_gap`` allows linear interpolation across
 short gaps, and windows lost to gaps are counted in :class:`WindowStats`.
@@ -41,7 +41,7 @@ class WindowStats:
     tracks_used : int
         Tracks that gave at least one window.
     tracks_too_short : int
-        Tracks whose whole time span is shorter than one window, ``(obs_len + pred_len - 1) * dt``.
+        Tracks whose whole time span is shorter than one window, ``(obs_len + horizon - 1) * dt``.
     windows : int
         Windows produced.
     skipped_gaps : int
@@ -79,7 +79,7 @@ class TrajectoryWindows:
     obs : torch.Tensor
         Observed positions, metres, shape ``[N, obs_len, 2]``.
     fut : torch.Tensor
-        Future positions to predict, metres, shape ``[N, pred_len, 2]``.
+        Future positions to predict, metres, shape ``[N, horizon, 2]``.
     agent_ids : list of str
         Agent of each window, length N.
     t0 : torch.Tensor
@@ -93,7 +93,7 @@ class TrajectoryWindows:
     stats : WindowStats
         Counts of tracks, windows, gaps.
     interpolated : torch.Tensor
-        Bool, shape ``[N, obs_len + pred_len]``: True where a point was filled across a gap
+        Bool, shape ``[N, obs_len + horizon]``: True where a point was filled across a gap
         (only with ``max_gap``); all False otherwise.
     recordings : list of str
         Name of the recording each window came from, length N (agent ids are unique only within a
@@ -118,7 +118,7 @@ class TrajectoryWindows:
         return int(self.obs.shape[1])
 
     @property
-    def pred_len(self) -> int:
+    def horizon(self) -> int:
         return int(self.fut.shape[1])
 
     def to(self, dtype: torch.dtype | None = None, device: torch.device | str | None = None) -> TrajectoryWindows:
@@ -158,7 +158,7 @@ class TrajectoryWindows:
     def __repr__(self) -> str:
         return (
             f"TrajectoryWindows(scene={self.scene!r}, n={len(self)}, obs_len={self.obs_len}, "
-            f"pred_len={self.pred_len}, dt={self.dt}, dtype={self.obs.dtype})"
+            f"horizon={self.horizon}, dt={self.dt}, dtype={self.obs.dtype})"
         )
 
 
@@ -202,7 +202,7 @@ def _track_grid_segments(
 def extract_windows(
     recording: Recording,
     obs_len: int = 8,
-    pred_len: int = 12,
+    horizon: int = 12,
     dt: float = 0.4,
     stride: int = 1,
     max_gap: float | None = None,
@@ -211,7 +211,7 @@ def extract_windows(
 ) -> TrajectoryWindows:
     """Cut every track of a recording into observation / prediction windows.
 
-    A window is ``obs_len + pred_len`` consecutive samples of one agent, each spaced ``dt`` from
+    A window is ``obs_len + horizon`` consecutive samples of one agent, each spaced ``dt`` from
     the previous within ``rtol * dt``. Nothing is resampled where there are no samples: a track
     breaks wherever a spacing is not ``dt`` (a gap, or sampling at another rate), and no window
     spans a break. Within each unbroken run, windows start at its first point and every ``stride``
@@ -221,7 +221,7 @@ def extract_windows(
     ----------
     recording : Recording
         Source tracks.
-    obs_len, pred_len : int
+    obs_len, horizon : int
         Observed and predicted points per window (8 and 12 in the ETH/UCY protocol).
     dt : float
         Step between points, seconds.
@@ -239,18 +239,18 @@ def extract_windows(
     Returns
     -------
     TrajectoryWindows
-        ``obs [N, obs_len, 2]``, ``fut [N, pred_len, 2]``, ``t0 [N]``, ``agent_ids``; windows are
+        ``obs [N, obs_len, 2]``, ``fut [N, horizon, 2]``, ``t0 [N]``, ``agent_ids``; windows are
         ordered by agent (recording order), then time. ``stats`` counts windows lost to gaps.
     """
-    if obs_len < 1 or pred_len < 0:
-        raise ValueError(f"need obs_len >= 1 and pred_len >= 0, got {obs_len}, {pred_len}")
+    if obs_len < 1 or horizon < 0:
+        raise ValueError(f"need obs_len >= 1 and horizon >= 0, got {obs_len}, {horizon}")
     if stride < 1:
         raise ValueError(f"stride must be >= 1, got {stride}")
     if not (math.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be positive and finite, got {dt}")
     if max_gap is not None and not max_gap >= 0:
         raise ValueError(f"max_gap must be >= 0 seconds or None, got {max_gap}")
-    L = obs_len + pred_len
+    L = obs_len + horizon
     obs_chunks: list[np.ndarray] = []
     fut_chunks: list[np.ndarray] = []
     t0_chunks: list[np.ndarray] = []
@@ -291,7 +291,7 @@ def extract_windows(
         filled_t = torch.as_tensor(np.concatenate(filled_chunks))
     else:
         obs = torch.zeros(0, obs_len, 2, dtype=dtype)
-        fut = torch.zeros(0, pred_len, 2, dtype=dtype)
+        fut = torch.zeros(0, horizon, 2, dtype=dtype)
         t0 = torch.zeros(0, dtype=torch.float64)
         filled_t = torch.zeros(0, L, dtype=torch.bool)
     stats = WindowStats(
@@ -318,7 +318,7 @@ def extract_windows(
 
 
 def concat_windows(parts: Sequence[TrajectoryWindows]) -> TrajectoryWindows:
-    """Concatenate window batches (same ``obs_len``, ``pred_len``, ``dt`` and dtype).
+    """Concatenate window batches (same ``obs_len``, ``horizon``, ``dt`` and dtype).
 
     The scene becomes the distinct scene names joined by ``"+"``; stats are summed.
     """
@@ -326,10 +326,10 @@ def concat_windows(parts: Sequence[TrajectoryWindows]) -> TrajectoryWindows:
         raise ValueError("concat_windows needs at least one TrajectoryWindows")
     first = parts[0]
     for p in parts[1:]:
-        if (p.obs_len, p.pred_len) != (first.obs_len, first.pred_len) or not math.isclose(p.dt, first.dt):
+        if (p.obs_len, p.horizon) != (first.obs_len, first.horizon) or not math.isclose(p.dt, first.dt):
             raise ValueError(
-                f"cannot concatenate windows of (obs_len, pred_len, dt) = "
-                f"{(p.obs_len, p.pred_len, p.dt)} and {(first.obs_len, first.pred_len, first.dt)}"
+                f"cannot concatenate windows of (obs_len, horizon, dt) = "
+                f"{(p.obs_len, p.horizon, p.dt)} and {(first.obs_len, first.horizon, first.dt)}"
             )
         if p.obs.dtype != first.obs.dtype:
             raise ValueError(f"cannot concatenate dtypes {p.obs.dtype} and {first.obs.dtype}")
@@ -425,9 +425,9 @@ def crowd_window(
 ) -> torch.Tensor | tuple[torch.Tensor, list[str]]:
     """Other agents' positions over a window of times ``t0 + (offset + k) * dt``, k = 0..steps-1.
 
-    With the default ``offset=1`` and ``steps=pred_len`` this is the crowd over the prediction
+    With the default ``offset=1`` and ``steps=horizon`` this is the crowd over the prediction
     horizon of a window whose last observed point is at ``t0``; ``offset=-(obs_len - 1)`` with
-    ``steps=obs_len + pred_len`` covers the whole window.
+    ``steps=obs_len + horizon`` covers the whole window.
 
     Parameters
     ----------

@@ -101,6 +101,8 @@ def model_from_dict(data: Any, path: Any = "<dict>", map_location: str | torch.d
     cfg, state = data["config"], data["state"]
     if not isinstance(cfg, dict) or not isinstance(state, dict):
         raise _fail(path, "'config' and 'state' must be dicts")
+    if "pred_len" in cfg and "horizon" not in cfg:  # files written before 0.3 named the horizon pred_len
+        cfg = {("horizon" if k == "pred_len" else k): v for k, v in cfg.items()}
     try:
         model = HumanIntentModel(**cfg)
     except (TypeError, ValueError) as e:

@@ -9,7 +9,7 @@ Examples::
 The configuration is ``class_path`` / ``init_args`` YAML (jsonargparse); LightningCLI's
 ``SaveConfigCallback`` writes the resolved ``config.yaml`` into the run directory, next to the
 exported ``human_model.pt`` (:class:`~gsc_torch.training.checkpoint.ExportHumanModel`).
-``obs_len``, ``pred_len`` and ``dt`` are set once, under ``data``, and linked into ``model``.
+``obs_len``, ``horizon`` and ``dt`` are set once, under ``data``, and linked into ``model``.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ class HumanTrainingCLI(LightningCLI):
 
     def add_arguments_to_parser(self, parser: LightningArgumentParser) -> None:
         parser.link_arguments("data.obs_len", "model.obs_len")
-        parser.link_arguments("data.pred_len", "model.pred_len")
+        parser.link_arguments("data.horizon", "model.horizon")
         parser.link_arguments("data.dt", "model.dt")
 
 

@@ -1,7 +1,7 @@
 """Leave-one-scene-out ETH/UCY windows for Lightning, full-batch and sharded across processes.
 
 :class:`TrajectoryDataModule` reads the scenes with :mod:`gsc_torch.data`, cuts
-``obs_len + pred_len`` windows, and serves
+``obs_len + horizon`` windows, and serves
 
 * ``train``: **one** batch per process holding that process's shard of all training windows
   (every ``world_size``-th window, starting at the rank), plus the global window count, so a
@@ -66,7 +66,7 @@ class WindowSet:
 
     Attributes:
         obs: ``(N x obs_len x 2)`` float64 observed positions (metres).
-        fut: ``(N x pred_len x 2)`` float64 futures.
+        fut: ``(N x horizon x 2)`` float64 futures.
         track_end: ``(N x 2)`` where each window's track ends (NaN if unknown).
         scene: ``(N,)`` int64 index into :attr:`scenes`.
         scenes: scene names.
@@ -92,7 +92,7 @@ class TrajectoryDataModule(pl.LightningDataModule):
         test_scene: held-out scene (one of ``eth, hotel, univ, zara1, zara2``), or ``None`` to
             train on every scene (``train_scenes`` or all of :data:`gsc_torch.data.SCENES`).
         data_root: folder holding ``eth_ucy/``; default the ``GSC_DATA_ROOT`` environment variable.
-        obs_len, pred_len, dt: window layout (8 + 12 at 0.4 s in the usual protocol).
+        obs_len, horizon, dt: window layout (8 + 12 at 0.4 s in the usual protocol).
         include_extras: also train on ``zara3`` and ``uni_examples``.
         train_scenes: explicit training scenes (overrides the leave-one-out choice).
         max_train_windows: keep at most this many training windows (evenly strided; for quick runs).
@@ -109,7 +109,7 @@ class TrajectoryDataModule(pl.LightningDataModule):
         test_scene: str | None = "eth",
         data_root: str | None = None,
         obs_len: int = 8,
-        pred_len: int = 12,
+        horizon: int = 12,
         dt: float = 0.4,
         include_extras: bool = True,
         train_scenes: list[str] | None = None,
@@ -128,7 +128,7 @@ class TrajectoryDataModule(pl.LightningDataModule):
         self.save_hyperparameters()
         self.test_scene = test_scene
         self.data_root = data_root
-        self.obs_len, self.pred_len, self.dt = int(obs_len), int(pred_len), float(dt)
+        self.obs_len, self.horizon, self.dt = int(obs_len), int(horizon), float(dt)
         self.include_extras = include_extras
         self.train_scene_names = list(train_scenes) if train_scenes is not None else None
         self.max_train_windows, self.max_eval_windows = max_train_windows, max_eval_windows
@@ -152,7 +152,7 @@ class TrajectoryDataModule(pl.LightningDataModule):
 
     def _load(self, scene: str, root: Any) -> tuple[WindowSet, torch.Tensor]:
         recs = load_scene(scene, root)
-        wins = concat_windows([extract_windows(r, self.obs_len, self.pred_len, self.dt) for r in recs])
+        wins = concat_windows([extract_windows(r, self.obs_len, self.horizon, self.dt) for r in recs])
         by_name = {r.name: r for r in recs}
         ends = torch.tensor(
             [by_name[rec].tracks[a].xy[-1].tolist() for a, rec in zip(wins.agent_ids, wins.recordings)],
@@ -190,11 +190,11 @@ class TrajectoryDataModule(pl.LightningDataModule):
             return
         if self.source == "synthetic":
             g = torch.Generator().manual_seed(self.seed)
-            obs, fut = synthetic_walks(self.synthetic_size, self.obs_len, self.pred_len, self.dt, generator=g)
+            obs, fut = synthetic_walks(self.synthetic_size, self.obs_len, self.horizon, self.dt, generator=g)
             ends = fut[:, -1].clone()
             self.train = WindowSet(obs, fut, ends, torch.zeros(len(obs), dtype=torch.long), ["synthetic"])
             self.scene_endpoints = {"synthetic": ends.clone()}
-            o2, f2 = synthetic_walks(max(1, self.synthetic_size // 4), self.obs_len, self.pred_len, self.dt, generator=g)
+            o2, f2 = synthetic_walks(max(1, self.synthetic_size // 4), self.obs_len, self.horizon, self.dt, generator=g)
             self.test = WindowSet(o2, f2, f2[:, -1].clone(), torch.zeros(len(o2), dtype=torch.long), ["synthetic_test"])
             self.train = self._thin(self.train, self.max_train_windows)
             self.test = self._thin(self.test, self.max_eval_windows)
@@ -281,7 +281,7 @@ class TrajectoryDataModule(pl.LightningDataModule):
             "train_windows": 0 if self.train is None else len(self.train),
             "test_windows": 0 if self.test is None else len(self.test),
             "obs_len": self.obs_len,
-            "pred_len": self.pred_len,
+            "horizon": self.horizon,
             "dt": self.dt,
         }
 

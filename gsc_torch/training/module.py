@@ -64,7 +64,7 @@ class HumanIntentLightningModule(pl.LightningModule):
     """Fits a :class:`HumanIntentModel` on a :class:`~gsc_torch.training.TrajectoryDataModule`.
 
     Args:
-        obs_len, pred_len, dt, num_modes, q, r_levels, pos_var, vel_var, max_modes,
+        obs_len, horizon, dt, num_modes, q, r_levels, pos_var, vel_var, max_modes,
         prune_threshold, min_speed, goal_blend_time: passed to :class:`HumanIntentModel`.
         num_goals: goals learned per training scene (k-means of track endpoints); 0 = none (default:
             goal modes did not help on leave-one-scene-out ETH/UCY).
@@ -77,7 +77,7 @@ class HumanIntentLightningModule(pl.LightningModule):
     def __init__(
         self,
         obs_len: int = 8,
-        pred_len: int = 12,
+        horizon: int = 12,
         dt: float = 0.4,
         num_modes: int = 5,
         q: float = 0.03,
@@ -99,7 +99,7 @@ class HumanIntentLightningModule(pl.LightningModule):
         self.save_hyperparameters()
         self.model = HumanIntentModel(
             obs_len=obs_len,
-            pred_len=pred_len,
+            horizon=horizon,
             dt=dt,
             num_modes=num_modes,
             q=q,
@@ -203,7 +203,7 @@ class HumanIntentLightningModule(pl.LightningModule):
 
     def predict_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> GaussianMixture:
         with torch.no_grad():
-            return self.model.predict(batch["obs"], self.model.pred_len)
+            return self.model.predict(batch["obs"], self.model.horizon)
 
     # ------------------------------------------------------------------ checkpoints / callbacks
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
@@ -239,7 +239,7 @@ def fit_human_model(
 
     datamodule.setup("fit")
     module_kwargs.setdefault("obs_len", datamodule.obs_len)
-    module_kwargs.setdefault("pred_len", datamodule.pred_len)
+    module_kwargs.setdefault("horizon", datamodule.horizon)
     module_kwargs.setdefault("dt", datamodule.dt)
     module = HumanIntentLightningModule(**module_kwargs)
     kw: dict[str, Any] = dict(

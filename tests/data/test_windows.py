@@ -53,7 +53,7 @@ class TestExtractWindows:
         assert len(w) == 3 and w.obs.dtype == torch.float32 and w.t0.dtype == torch.float64
         np.testing.assert_allclose(w.t0.numpy(), 0.4 * np.array([7, 9, 11]))
         assert (w.stats.tracks, w.stats.tracks_used, w.stats.tracks_too_short) == (2, 1, 1)
-        w2 = extract_windows(rec, obs_len=3, pred_len=2)
+        w2 = extract_windows(rec, obs_len=3, horizon=2)
         assert len(w2) == 21 + 6 and w2.agent_ids[:21] == ["a"] * 21
 
     def test_gap_splits_track_and_is_counted(self):
@@ -64,7 +64,7 @@ class TestExtractWindows:
         assert w.stats.gaps == 1 and w.stats.irregular_steps == 0
         assert w.stats.skipped_gaps == 32 - 20 + 1
         # shorter windows fit on both sides of the gap but none spans it
-        w = extract_windows(rec_of(line_track("a", t)), obs_len=4, pred_len=6)
+        w = extract_windows(rec_of(line_track("a", t)), obs_len=4, horizon=6)
         assert len(w) == 6 + 6
         t_first = w.t0.numpy() - 0.4 * 3
         t_last = w.t0.numpy() + 0.4 * 6

@@ -131,8 +131,8 @@ def init_modes(model: HumanIntentModel, stats: TrainingStatistics, generator: to
     if int(mv.sum()) < model.num_modes:
         raise ValueError(f"need at least {model.num_modes} training windows faster than min_speed={model.min_speed}")
     T = stats.heading_resid.shape[1]
-    if T != model.pred_len:
-        raise ValueError(f"training futures have {T} steps, the model predicts pred_len={model.pred_len}")
+    if T != model.horizon:
+        raise ValueError(f"training futures have {T} steps, the model predicts horizon={model.horizon}")
     x = (stats.heading_resid[mv] / stats.speed[mv, None, None]).reshape(int(mv.sum()), -1)
     res = kmeans(x, model.num_modes, fixed=x.median(0).values[None], generator=g, restarts=restarts)
     model.offsets.copy_(res.centres.reshape(model.num_modes, T, 2))

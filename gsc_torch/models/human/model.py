@@ -131,7 +131,7 @@ class HumanIntentModel(nn.Module):
 
     Args:
         obs_len: observed steps of a training window (any number works at inference).
-        pred_len: predicted steps the modes were learned for (shorter horizons truncate the
+        horizon: predicted steps the modes were learned for (shorter horizons truncate the
             offsets, longer ones extrapolate them linearly).
         dt: seconds between steps.
         num_modes: intention modes ``K`` (mode 0 starts at the median offset).
@@ -157,7 +157,7 @@ class HumanIntentModel(nn.Module):
     def __init__(
         self,
         obs_len: int = 8,
-        pred_len: int = 12,
+        horizon: int = 12,
         dt: float = 0.4,
         num_modes: int = 5,
         q: float = 0.03,
@@ -170,9 +170,9 @@ class HumanIntentModel(nn.Module):
         goal_blend_time: float = 1.5,
     ) -> None:
         super().__init__()
-        if obs_len < 2 or pred_len < 1 or num_modes < 1 or max_modes < 1:
+        if obs_len < 2 or horizon < 1 or num_modes < 1 or max_modes < 1:
             raise ValueError(
-                f"need obs_len >= 2, pred_len >= 1, num_modes >= 1, max_modes >= 1; got {obs_len}, {pred_len}, {num_modes}, {max_modes}"
+                f"need obs_len >= 2, horizon >= 1, num_modes >= 1, max_modes >= 1; got {obs_len}, {horizon}, {num_modes}, {max_modes}"
             )
         if not (dt > 0 and math.isfinite(dt)):
             raise ValueError(f"dt must be positive, got {dt}")
@@ -183,14 +183,14 @@ class HumanIntentModel(nn.Module):
             raise ValueError(f"pos_var and vel_var must be positive, got {pos_var}, {vel_var}")
         if not 0.0 <= prune_threshold < 1.0:
             raise ValueError(f"prune_threshold must be in [0, 1), got {prune_threshold}")
-        self.obs_len, self.pred_len, self.dt = int(obs_len), int(pred_len), float(dt)
+        self.obs_len, self.horizon, self.dt = int(obs_len), int(horizon), float(dt)
         self.num_modes, self.max_modes, self.prune_threshold = int(num_modes), int(max_modes), float(prune_threshold)
         self.q_init, self.r_levels = float(q), rs
         self.pos_var, self.vel_var = float(pos_var), float(vel_var)
         self.min_speed, self.goal_blend_time = float(min_speed), float(goal_blend_time)
         f64 = torch.float64
         K = self.num_modes
-        self.offsets = nn.Parameter(torch.zeros(K, self.pred_len, 2, dtype=f64))
+        self.offsets = nn.Parameter(torch.zeros(K, self.horizon, 2, dtype=f64))
         self.log_kick = nn.Parameter(torch.tensor([[math.log(1e-3), math.log(1e-2)]], dtype=f64).repeat(K, 1))
         self.log_scale = nn.Parameter(torch.full((K,), -3.0, dtype=f64))  # g_k = 1 + exp(log_scale_k) >= 1
         self.head_weight = nn.Parameter(torch.zeros(NUM_FEATURES, K, dtype=f64))
@@ -219,7 +219,7 @@ class HumanIntentModel(nn.Module):
         """The constructor arguments as plain values (for checkpoints and Lightning)."""
         return dict(
             obs_len=self.obs_len,
-            pred_len=self.pred_len,
+            horizon=self.horizon,
             dt=self.dt,
             num_modes=self.num_modes,
             q=self.q_init,
@@ -402,7 +402,7 @@ class HumanIntentModel(nn.Module):
 
     def base(self, obs: torch.Tensor, horizon: int | None = None) -> BasePrediction:
         """The level-averaged base prediction (:class:`BasePrediction`) of ``obs (B x T_obs x 2)``."""
-        T = self.pred_len if horizon is None else int(horizon)
+        T = self.horizon if horizon is None else int(horizon)
         if T < 1:
             raise ValueError(f"horizon must be >= 1, got {T}")
         mean_j, cov_j, vel_j, ll, valid = self.condition(obs, T)
@@ -448,13 +448,13 @@ class HumanIntentModel(nn.Module):
     # ------------------------------------------------------------------ modes
     def mode_offsets(self, horizon: int) -> torch.Tensor:
         """``(K x horizon x 2)`` heading-frame offsets per unit speed (seconds; truncated or linearly
-        extrapolated beyond ``pred_len``)."""
+        extrapolated beyond ``horizon``)."""
         c = self.offsets
-        if horizon <= self.pred_len:
+        if horizon <= self.horizon:
             return c[:, :horizon]
-        prev = c[:, -2] if self.pred_len > 1 else torch.zeros_like(c[:, -1])
+        prev = c[:, -2] if self.horizon > 1 else torch.zeros_like(c[:, -1])
         rate = c[:, -1] - prev
-        extra = torch.arange(1, horizon - self.pred_len + 1, dtype=c.dtype, device=c.device)
+        extra = torch.arange(1, horizon - self.horizon + 1, dtype=c.dtype, device=c.device)
         return torch.cat([c, c[:, -1:, :] + extra[:, None] * rate[:, None, :]], 1)
 
     def mode_logits(self, features: torch.Tensor) -> torch.Tensor:
@@ -561,7 +561,7 @@ class HumanIntentModel(nn.Module):
         Args:
             obs: ``(B x T_obs x 2)`` observed world positions (metres), ``NaN`` rows = missing;
                 at least one valid row per agent.
-            horizon: ``T`` steps ahead (default ``pred_len``).
+            horizon: ``T`` steps ahead (default ``horizon``).
             goals: ``(G x 2)`` goal set for this call (adds goal modes); else the goals stored
                 for ``scene``; else only the intention modes.
             goal_prior: ``(G,)`` prior weights of ``goals`` (default uniform).
@@ -588,7 +588,7 @@ class HumanIntentModel(nn.Module):
         goal_prior: torch.Tensor | None,
         scene: str | None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        T = self.pred_len if horizon is None else int(horizon)
+        T = self.horizon if horizon is None else int(horizon)
         resolved = self._resolve_goals(goals, goal_prior, scene)
         with torch.no_grad():
             base = self.base(obs, T)

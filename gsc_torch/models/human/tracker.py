@@ -24,7 +24,7 @@ class HumanIntentTracker:
         model: a fitted :class:`HumanIntentModel` (used without gradients).
         num_agents: ``B``.
         window: observation window (default ``model.obs_len``).
-        horizon: ``T`` (default ``model.pred_len``).
+        horizon: ``T`` (default ``model.horizon``).
         goals, goal_prior, scene: as in :meth:`HumanIntentModel.predict`.
         dtype: dtype of the returned mixtures.
     """
@@ -44,7 +44,7 @@ class HumanIntentTracker:
             raise ValueError(f"num_agents must be >= 1, got {num_agents}")
         self.model = model
         self.window = model.obs_len if window is None else int(window)
-        self.horizon = model.pred_len if horizon is None else int(horizon)
+        self.horizon = model.horizon if horizon is None else int(horizon)
         if self.window < 1 or self.horizon < 1:
             raise ValueError(f"window and horizon must be >= 1, got {self.window}, {self.horizon}")
         self.dtype = dtype
