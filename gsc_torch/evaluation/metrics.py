@@ -56,6 +56,7 @@ from typing import Literal, Sequence
 import torch
 
 from .. import GaussianMixture, chi2_survival, delta_product_terms, unflatten_trajectory
+from ..geometry import arc_length, closest_approach, point_segment_distance, polyline_length
 
 __all__ = [
     "MetricConfig",
@@ -141,14 +142,7 @@ class MetricConfig:
 
 
 # ---------------------------------------------------------------------------------------- geometry
-def _segment_min_dist(a: torch.Tensor, b: torch.Tensor, c: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
-    """Min over ``τ ∈ [0, 1]`` of ``|(a + τ(b-a)) - (c + τ(d-c))|``, broadcasting, last dim 2."""
-    r0 = a - c
-    v = (b - a) - (d - c)
-    vv = (v * v).sum(-1)
-    tau = (-(r0 * v).sum(-1) / vv.clamp_min(1e-18)).clamp(0.0, 1.0)
-    tau = torch.where(vv > 1e-18, tau, torch.zeros_like(tau))
-    return (r0 + tau.unsqueeze(-1) * v).norm(dim=-1)
+_EPS = 1e-18  # squared step (m^2) below which a relative motion is a point
 
 
 def min_person_distance(path: torch.Tensor, people: torch.Tensor | None) -> torch.Tensor:
@@ -169,7 +163,7 @@ def min_person_distance(path: torch.Tensor, people: torch.Tensor | None) -> torc
     pt = torch.where(ok, pt, torch.full_like(pt, float("inf")))
     d = pt.amin((-1, -2))
     if path.shape[1] > 1:
-        seg = _segment_min_dist(p[:, :-1], p[:, 1:], people[:, :-1], people[:, 1:])
+        seg = closest_approach(p[:, :-1], p[:, 1:], people[:, :-1], people[:, 1:], eps=_EPS)
         both = ok[:, :-1] & ok[:, 1:]
         seg = torch.where(both, seg, torch.full_like(seg, float("inf")))
         d = torch.minimum(d, seg.amin((-1, -2)))
@@ -188,7 +182,7 @@ def obstacle_clearance(
         obstacle_radii = torch.zeros(obstacles.shape[:-1], dtype=path.dtype, device=path.device)
     o = obstacles.unsqueeze(1)  # B 1 N 2
     a, b = path[:, :-1].unsqueeze(-2), path[:, 1:].unsqueeze(-2)
-    seg = _segment_min_dist(a, b, o, o) if path.shape[1] > 1 else (path.unsqueeze(-2) - o).norm(dim=-1)
+    seg = point_segment_distance(o, a, b, eps=_EPS) if path.shape[1] > 1 else (path.unsqueeze(-2) - o).norm(dim=-1)
     seg = seg - obstacle_radii.unsqueeze(1) - platform_radius
     ok = torch.isfinite(obstacles).all(-1).unsqueeze(1).expand_as(seg)
     seg = torch.where(ok, seg, torch.full_like(seg, float("inf")))
@@ -236,7 +230,7 @@ def frozen(
     limit = freeze_speed * w * dt
 
     def moved(p: torch.Tensor) -> torch.Tensor:  # B x (n - w + 1) arc length over each window
-        cum = torch.cat([p.new_zeros(B, 1), (p[:, 1:] - p[:, :-1]).norm(dim=-1).cumsum(-1)], -1)
+        cum = arc_length(p)
         return cum[:, w:] - cum[:, :-w]
 
     r = (path - destination.unsqueeze(1)).norm(dim=-1)  # B T+1
@@ -265,7 +259,7 @@ def time_to_goal(path: torch.Tensor, goal: torch.Tensor, dt: float, goal_radius:
 
 def path_length(path: torch.Tensor) -> torch.Tensor:
     """``(B)`` polyline length of ``(B x (T+1) x 2)``."""
-    return (path[:, 1:] - path[:, :-1]).norm(dim=-1).sum(-1)
+    return polyline_length(path)
 
 
 # ---------------------------------------------------------------------------------------- metrics

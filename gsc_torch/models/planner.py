@@ -44,6 +44,8 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
+from ..geometry import arc_length, point_at_arc_length
+
 __all__ = ["HomotopyPlanner", "PlannerOutput", "homotopy_signature", "winding_angles"]
 
 _EPS = 1e-9
@@ -192,14 +194,6 @@ def _crowd_track(crowd: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     else:
         p0 = p[:, 0]
     return torch.cat([p0[:, None], p], 1), torch.cat([valid[:, :1], valid], 1)
-
-
-def _segment_distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Distance from the origin to segments ``a -> b`` (``... x 2``), smooth enough for autograd."""
-    seg = b - a
-    t = (-_dot(a, seg) / (_dot(seg, seg) + _EPS)).clamp(0.0, 1.0)
-    c = a + t[..., None] * seg
-    return torch.sqrt(_dot(c, c) + _EPS**2)
 
 
 # ---------------------------------------------------------------------------------- planner
@@ -499,22 +493,14 @@ class HomotopyPlanner(nn.Module):
         """The polylines start -> ``via (B x N x V x 2)`` -> goal, walked at the maximum speed
         (stopping at the goal), plus the smooth lateral perturbations ``coef (N x 3)``."""
         B, N = via.shape[:2]
-        T = k.shape[0]
         dtype, device = via.dtype, via.device
         verts = torch.cat(
             [via.new_zeros(B, N, 1, 2), via, pb.goal[:, None, None, :].expand(B, N, 1, 2)], 2
         )  # B N V 2
-        seg = (verts[:, :, 1:] - verts[:, :, :-1]).norm(dim=-1)
-        cum = torch.cat([seg.new_zeros(B, N, 1), seg.cumsum(-1)], -1)  # B N V
+        cum = arc_length(verts)  # B N V
         total = cum[..., -1:]
         s_query = torch.minimum(k[None, None] * pb.step[:, None, None], total)  # B N T
-        idx = torch.searchsorted(cum.contiguous(), s_query.contiguous(), right=True).clamp(1, verts.shape[2] - 1)
-        c0 = cum.gather(2, idx - 1)
-        c1 = cum.gather(2, idx)
-        w = ((s_query - c0) / (c1 - c0).clamp_min(_EPS)).clamp(0.0, 1.0)
-        v0 = verts.gather(2, (idx - 1)[..., None].expand(B, N, T, 2))
-        v1 = verts.gather(2, idx[..., None].expand(B, N, T, 2))
-        path = v0 + w[..., None] * (v1 - v0)
+        path = point_at_arc_length(verts, s_query, cumulative=cum, eps=_EPS)
         # smooth lateral perturbation that vanishes at the start and at the end of the path
         tau = (s_query / total.clamp_min(_EPS)).clamp(0.0, 1.0)  # B N T
         j = torch.arange(1, 4, dtype=dtype, device=device)
@@ -584,6 +570,7 @@ class HomotopyPlanner(nn.Module):
         else:  # static centres: the segments are the path's own, shared by all obstacles
             sx, sy = dx[:, None], dy[:, None]
             ss = (dx * dx + dy * dy)[:, None]
+        # the point-to-segment distance of gsc_torch.geometry, fused in place on this layout
         t = (ax * sx).addcmul_(ay, sy).div_(ss.clamp_min(_EPS)).clamp_(-1.0, 0.0)
         t.neg_()
         cx = ax.addcmul_(t, sx)  # closest points (in place: a is not needed any more)

@@ -12,6 +12,7 @@ from typing import Any, Sequence
 import torch
 
 from ... import Arbiter, ArbitrationResult, GaussianMixture, flatten_trajectory, unflatten_trajectory
+from ...geometry import point_at_arc_length
 
 __all__ = [
     "EpisodeSpec",
@@ -146,16 +147,8 @@ def retime(paths: torch.Tensor, start: torch.Tensor, speed: torch.Tensor, dt: fl
     """
     B, K, T, _ = paths.shape
     pts = torch.cat([start[:, None, None, :].expand(B, K, 1, 2), paths], 2)  # B K T+1 2
-    seg = (pts[:, :, 1:] - pts[:, :, :-1]).norm(dim=-1)
-    cum = torch.cat([seg.new_zeros(B, K, 1), seg.cumsum(-1)], -1)  # B K T+1
     k = torch.arange(1, T + 1, dtype=paths.dtype, device=paths.device)
-    target = torch.minimum(speed[:, None, None] * dt * k, cum[..., -1:])  # B K T
-    j = torch.searchsorted(cum.contiguous(), target.contiguous(), right=True).clamp(1, T)
-    c0, c1 = cum.gather(2, j - 1), cum.gather(2, j)
-    f = ((target - c0) / (c1 - c0).clamp_min(1e-12)).clamp(0.0, 1.0)[..., None]
-    p0 = pts.gather(2, (j - 1)[..., None].expand(B, K, T, 2))
-    p1 = pts.gather(2, j[..., None].expand(B, K, T, 2))
-    return p0 + f * (p1 - p0)
+    return point_at_arc_length(pts, (speed[:, None, None] * dt * k).expand(B, K, T), eps=1e-12)
 
 
 def check_numbers(*, positive: dict[str, Any] | None = None, nonnegative: dict[str, Any] | None = None) -> None:

@@ -14,6 +14,7 @@ from typing import Any, Literal, Sequence
 import torch
 
 from ... import Arbiter, flatten_trajectory, unflatten_trajectory
+from ...geometry import point_at_arc_length, polyline_length, project_onto_polyline
 from .base import EpisodeBatch, EpisodeSpec, Rollout, _arbitrate, check_numbers, episode_seed
 from .crowd import CrowdReplayScenario
 
@@ -200,8 +201,7 @@ class ClosedLoopScenario(CrowdReplayScenario):
         batch.people = people[:, 1 : S + 2]
         route = ego[:, self.obs_len - 1 :]  # recorded path from t0
         batch.extra["route"] = route
-        seg = (route[:, 1 : S + 1] - route[:, :S]).norm(dim=-1)
-        batch.extra["speed"] = seg.sum(-1) / S  # metres per step
+        batch.extra["speed"] = polyline_length(route[:, : S + 1]) / S  # metres per step
         if self.operator_noise > 0:
             noise = torch.zeros(len(specs), S, 2, dtype=ego.dtype)
             for i, sp in enumerate(specs):
@@ -213,21 +213,8 @@ class ClosedLoopScenario(CrowdReplayScenario):
     def _aim(self, p: torch.Tensor, route: torch.Tensor, S: int) -> torch.Tensor:
         """The operator's pure-pursuit aim point ``(B x 2)`` on their recorded route, from ``p``."""
         pts = route[:, : S + 1]  # the recorded path to the goal
-        seg_a, seg_b = pts[:, :-1], pts[:, 1:]
-        v = seg_b - seg_a
-        vv = (v * v).sum(-1).clamp_min(1e-12)
-        tau = (((p[:, None] - seg_a) * v).sum(-1) / vv).clamp(0, 1)
-        proj = seg_a + tau[..., None] * v
-        d = (proj - p[:, None]).norm(dim=-1)
-        j = d.argmin(-1)  # nearest segment
-        seg_len = v.norm(dim=-1)
-        cum = torch.cat([torch.zeros_like(seg_len[:, :1]), seg_len.cumsum(-1)], -1)  # B S+1
-        s_here = cum.gather(1, j[:, None]).squeeze(1) + tau.gather(1, j[:, None]).squeeze(1) * seg_len.gather(1, j[:, None]).squeeze(1)
-        s_aim = (s_here + self.lookahead).clamp(max=cum[:, -1])
-        k = torch.searchsorted(cum.contiguous(), s_aim[:, None].contiguous()).squeeze(1).clamp(1, S)
-        c0, c1 = cum.gather(1, (k - 1)[:, None]).squeeze(1), cum.gather(1, k[:, None]).squeeze(1)
-        f = ((s_aim - c0) / (c1 - c0).clamp_min(1e-12)).clamp(0, 1)
-        return pts.gather(1, (k - 1)[:, None, None].expand(-1, 1, 2)).squeeze(1) * (1 - f[:, None]) + pts.gather(1, k[:, None, None].expand(-1, 1, 2)).squeeze(1) * f[:, None]
+        s_here = project_onto_polyline(p, pts, eps=1e-12).arc_length
+        return point_at_arc_length(pts, (s_here + self.lookahead)[:, None], eps=1e-12).squeeze(1)
 
     def _operator(self, p: torch.Tensor, route: torch.Tensor, speed: torch.Tensor, S: int) -> torch.Tensor:
         """The operator's commanded next position ``(B x 2)`` from platform position ``p`` (replay crowd)."""

@@ -27,6 +27,7 @@ from torch import nn
 
 from ... import GaussianMixture, flatten_trajectory, unflatten_trajectory
 from ...data.logs import LogSpec
+from ...geometry import point_segment_distance, polyline_length
 from ..beliefs import (
     DestinationPrior,
     destination_log_weights,
@@ -281,7 +282,7 @@ class CrowdReplayScenario(Scenario):
                 if len(w) == 0:
                     continue
                 full = torch.cat([w.obs, w.fut], 1)
-                speed = (full[:, 1:] - full[:, :-1]).norm(dim=-1).sum(-1) / ((L - 1) * self.dt)
+                speed = polyline_length(full) / ((L - 1) * self.dt)
                 first_obs = w.t0.numpy() - (self.obs_len - 1) * self.dt
                 col = {a: j for j, a in enumerate(tab.agents)}
                 f0 = np.rint((w.t0.numpy() - tab.t_first) / (self.dt / tab.sub)).astype(np.int64)
@@ -394,9 +395,7 @@ class CrowdReplayScenario(Scenario):
         present = torch.isfinite(crowd).all(-1)  # B T M
         if self.planner_range is None:
             return present.any(1)
-        a, ab = start[:, None, None, :], (goal - start)[:, None, None, :]
-        t = (((crowd - a) * ab).sum(-1) / (ab * ab).sum(-1).clamp_min(1e-12)).clamp(0.0, 1.0)
-        d = (crowd - (a + t[..., None] * ab)).norm(dim=-1)
+        d = point_segment_distance(crowd, start[:, None, None, :], goal[:, None, None, :], eps=1e-12)
         return (present & (d < self.planner_range)).any(1)
 
     def _operator_speed(self, history: torch.Tensor) -> torch.Tensor:
