@@ -78,8 +78,8 @@ def predict_log(
     """
     from ..data import extract_windows
     from ..data.logs import LogSpec, load_logs
+    from ..io import atomic_write
     from .intent import HumanCheckpoint
-    from .records import atomic_write_text
 
     for k, v, lo in (("obs_len", obs_len, 2), ("horizon", horizon, 1), ("stride", stride, 1)):
         if not isinstance(v, int) or v < lo:
@@ -117,7 +117,7 @@ def predict_log(
                 }))
     path = Path(out)
     path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(path, "\n".join(lines) + "\n")
+    atomic_write(path, "\n".join(lines) + "\n")
     plots = []
     if plot_agents:
         folder = Path(plot_dir) if plot_dir else path.parent

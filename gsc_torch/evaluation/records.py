@@ -8,7 +8,8 @@ Protocol (one file per chunk, renamed atomically):
   every arbiter for those episodes, one JSON object per line, keyed by its ``id``
   (``<episode key>|<arbiter>``).
 * A chunk is written to a temporary file in the same folder, flushed and fsync'ed, then
-  ``os.replace``-d onto its final name and the folder fsync'ed. A chunk file therefore either
+  ``os.replace``-d onto its final name and the folder fsync'ed (:func:`gsc_torch.io.atomic_write`,
+  used for every file of the run folder). A chunk file therefore either
   exists complete or not at all; a kill leaves at most a ``*.tmp`` file, which is ignored and
   removed on the next start.
 * Resume: a chunk whose file exists is skipped. Nothing is lost (an unfinished chunk is redone)
@@ -38,7 +39,9 @@ import os
 from pathlib import Path
 from typing import Any, Iterable
 
-__all__ = ["RecordStore", "RunLock", "RunFolderError", "atomic_write_text", "config_fingerprint", "file_digest", "jsonable"]
+from ..io import atomic_write
+
+__all__ = ["RecordStore", "RunLock", "RunFolderError", "config_fingerprint", "file_digest", "jsonable"]
 
 
 class RunFolderError(RuntimeError):
@@ -59,31 +62,6 @@ def jsonable(v: Any) -> Any:
     if hasattr(v, "item"):
         return jsonable(v.item())
     return str(v)
-
-
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:  # pragma: no cover - platforms without directory fds
-        return
-    try:
-        os.fsync(fd)
-    except OSError:  # pragma: no cover
-        pass
-    finally:
-        os.close(fd)
-
-
-def atomic_write_text(path: str | Path, text: str) -> None:
-    """Write ``text`` to ``path`` so that readers see the old file or the whole new one."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "w", encoding="utf-8") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    _fsync_dir(path.parent)
 
 
 def config_fingerprint(config: dict[str, Any]) -> str:
@@ -150,8 +128,8 @@ class RunLock:
                 f"run folder {self.run_dir} is in use by {holder}; wait for it to finish or pass --run_dir <another folder>"
             ) from None
         self._lock = lock
-        atomic_write_text(self.owner, json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
-                                                  "started": time.strftime("%Y-%m-%d %H:%M:%S")}) + "\n")
+        atomic_write(self.owner, json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
+                                             "started": time.strftime("%Y-%m-%d %H:%M:%S")}) + "\n")
         return self
 
     def __exit__(self, *exc: Any) -> None:
@@ -201,7 +179,7 @@ class RecordStore:
         if clean:
             for tmp in self.dir.glob(".*.tmp"):
                 tmp.unlink(missing_ok=True)
-        atomic_write_text(meta, json.dumps({"fingerprint": fingerprint}, indent=2, sort_keys=True) + "\n")
+        atomic_write(meta, json.dumps({"fingerprint": fingerprint}, indent=2, sort_keys=True) + "\n")
         return resuming
 
     def chunk_path(self, scenario: str, index: int) -> Path:
@@ -214,7 +192,7 @@ class RecordStore:
         """Atomically write one chunk's records."""
         path = self.chunk_path(scenario, index)
         text = "".join(json.dumps(jsonable(r), sort_keys=True, allow_nan=False) + "\n" for r in records)
-        atomic_write_text(path, text)
+        atomic_write(path, text)
         return path
 
     def read(self) -> list[dict[str, Any]]:
@@ -241,5 +219,5 @@ class RecordStore:
         """Write all records, sorted by id, to ``<run_dir>/<name>`` (atomically)."""
         recs = self.read()
         path = self.run_dir / name
-        atomic_write_text(path, "".join(json.dumps(r, sort_keys=True) + "\n" for r in recs))
+        atomic_write(path, "".join(json.dumps(r, sort_keys=True) + "\n" for r in recs))
         return path, recs

@@ -29,6 +29,7 @@ from typing import Any, Literal, Sequence
 import torch
 
 from .. import Arbiter, GSCArbiter, MixtureLinearBlendArbiter, unflatten_trajectory
+from ..io import atomic_write
 from .metrics import (
     MetricConfig,
     best_agreement,
@@ -39,7 +40,7 @@ from .metrics import (
     obstacle_clearance,
     path_metrics,
 )
-from .records import RecordStore, RunFolderError, RunLock, atomic_write_text, jsonable
+from .records import RecordStore, RunFolderError, RunLock, jsonable
 from .scenarios import EpisodeBatch, EpisodeSpec, Rollout, RunContext, Scenario
 from .summary import headline_table, markdown_summary, summary_json
 
@@ -174,7 +175,7 @@ class Evaluation:
         if self.config:
             import yaml
 
-            atomic_write_text(run_dir / "config.yaml", yaml.safe_dump(jsonable(self.config), sort_keys=False))
+            atomic_write(run_dir / "config.yaml", yaml.safe_dump(jsonable(self.config), sort_keys=False))
         if dist is not None:
             dist.broadcast_object_list(["ok"], src=0)
             _work(self, rank, world)
@@ -191,8 +192,8 @@ class Evaluation:
             wall = time.perf_counter() - t_start
             notes = self._notes(records, wall, resumed)
             md = markdown_summary(tables, gsc=self.gsc, csc=self.baseline, title=f"Evaluation summary ({run_dir.name})", notes=notes)
-            atomic_write_text(run_dir / "summary.md", md)
-            atomic_write_text(
+            atomic_write(run_dir / "summary.md", md)
+            atomic_write(
                 run_dir / "summary.json",
                 json.dumps(jsonable({**tables, "wall_seconds": wall, "episodes_file": path.name, "notes": notes}), indent=1),
             )

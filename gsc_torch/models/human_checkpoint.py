@@ -25,22 +25,22 @@ noise-level grid, goal statistics and per-scene goals if any): never any recordi
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from ..io import atomic_write
 from .human import HumanIntentModel
 
-__all__ = ["CheckpointError", "save_checkpoint", "load_checkpoint", "checkpoint_dict", "model_from_dict", "FORMAT", "VERSION"]
+__all__ = ["CheckpointError", "atomic_save", "save_checkpoint", "load_checkpoint", "checkpoint_dict", "model_from_dict", "FORMAT", "VERSION"]
 
 FORMAT = "gsc_torch.human_intent"
 VERSION = 2
 
 
 class CheckpointError(ValueError):
-    """A human-model checkpoint is unreadable, corrupt or incompatible (names the path and why)."""
+    """A model checkpoint (human or robot) is unreadable, corrupt or incompatible (names the path and why)."""
 
 
 def checkpoint_dict(model: HumanIntentModel, meta: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -59,28 +59,20 @@ def checkpoint_dict(model: HumanIntentModel, meta: dict[str, Any] | None = None)
 
 
 def save_checkpoint(model: HumanIntentModel, path: str | os.PathLike[str], meta: dict[str, Any] | None = None) -> Path:
-    """Write ``model`` to ``path`` atomically (temporary file in the same folder, then ``os.replace``).
+    """Write ``model`` to ``path`` atomically and durably (:func:`atomic_save`).
 
     Returns the path written.
     """
+    return atomic_save(checkpoint_dict(model, meta), path)
+
+
+def atomic_save(data: Any, path: str | os.PathLike[str]) -> Path:
+    """``torch.save(data)`` to ``path`` atomically and durably (:func:`gsc_torch.io.atomic_write`:
+    temporary file in the same folder, fsync, ``os.replace``, folder fsync): a reader never sees a
+    half-written file. The folder is created if needed. Returns the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    data = checkpoint_dict(model, meta)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            torch.save(data, fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    return atomic_write(path, lambda fh: torch.save(data, fh))
 
 
 def _fail(path: Any, problem: str) -> CheckpointError:
