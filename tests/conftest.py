@@ -8,7 +8,18 @@ import numpy as np
 import pytest
 import torch
 
+from gsc_torch.data import find_data_root
 from gsc_torch.testing import BATCH_SHAPES, DTYPES
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Tests marked ``realdata`` need the ETH/UCY recordings: skipped without them (GSC_DATA_ROOT)."""
+    if find_data_root() is not None:
+        return
+    skip = pytest.mark.skip(reason="ETH/UCY data not found: set GSC_DATA_ROOT to the folder holding eth_ucy/")
+    for item in items:
+        if item.get_closest_marker("realdata") is not None:
+            item.add_marker(skip)
 
 
 @pytest.fixture(autouse=True)

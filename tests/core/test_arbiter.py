@@ -181,7 +181,11 @@ def test_gradients_finite_through_padding():
 
 
 def test_arbiters_are_modules_and_validate_options():
-    assert isinstance(GSCArbiter(), torch.nn.Module)
+    # a module: it nests in containers (ModuleDict refuses anything else), prints its options, and
+    # holds no learned state (nothing to train or to save)
+    nested = torch.nn.ModuleDict({"gsc": GSCArbiter(k=3)})
+    assert "GSCArbiter(k=3, coefficient='normalized', argmax='mode'" in repr(nested)
+    assert list(nested.parameters()) == [] and len(nested.state_dict()) == 0
     with pytest.raises(ValueError, match="argmax"):
         GSCArbiter(argmax="mean")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="k must"):

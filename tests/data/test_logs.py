@@ -85,7 +85,7 @@ def _zara1_as_lab_csv(path, rec: Recording) -> None:
             f.write(f"{1000 * y:.6f},{aid},{t:.6f},{1000 * x:.6f}\n")
 
 
-@pytest.mark.skipif(find_data_root() is None, reason="ETH/UCY data not found: set GSC_DATA_ROOT")
+@pytest.mark.realdata
 def test_a_converted_real_recording_gives_the_native_episodes_and_beliefs(tmp_path):
     from gsc_torch.evaluation import ConstantTurnHumanModel, CrowdReplayScenario, DetourRobotModel, RunContext
 

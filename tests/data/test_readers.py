@@ -34,7 +34,6 @@ from gsc_torch.data import (
 )
 
 DATA_ROOT = find_data_root()
-NO_DATA = "ETH/UCY data not found: set GSC_DATA_ROOT to the folder holding eth_ucy/"
 
 
 def write(tmp_path: Path, name: str, text: str) -> Path:
@@ -440,7 +439,7 @@ PEDESTRIANS = {
 
 
 class TestRealData:
-    pytestmark = [pytest.mark.realdata, pytest.mark.skipif(DATA_ROOT is None, reason=NO_DATA)]
+    pytestmark = pytest.mark.realdata  # skipped without the recordings (tests/conftest.py)
 
     @pytest.mark.parametrize("stem, count", sorted(PEDESTRIANS.items()))
     def test_processed_pedestrian_counts(self, stem, count):

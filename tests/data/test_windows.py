@@ -20,7 +20,6 @@ from gsc_torch.data import (
 )
 
 DATA_ROOT = find_data_root()
-NO_DATA = "ETH/UCY data not found: set GSC_DATA_ROOT to the folder holding eth_ucy/"
 
 
 def line_track(agent: str, t: np.ndarray, v=(1.0, 0.5), p0=(0.0, 0.0)) -> Track:
@@ -153,7 +152,7 @@ class TestCrowd:
 
 
 class TestRealWindows:
-    pytestmark = [pytest.mark.realdata, pytest.mark.skipif(DATA_ROOT is None, reason=NO_DATA)]
+    pytestmark = pytest.mark.realdata  # skipped without the recordings (tests/conftest.py)
 
     # obs 8, pred 12, stride 1, one window per agent per start time
     EXPECTED = {"eth": 2614, "hotel": 1197, "univ": 24334, "zara1": 2356, "zara2": 5910}

@@ -22,7 +22,7 @@ from gsc_torch.evaluation.cli import main
 
 REPO = Path(__file__).resolve().parents[2]
 ROOT = find_data_root()
-needs_data = pytest.mark.skipif(ROOT is None, reason="ETH/UCY data not found: set GSC_DATA_ROOT")
+needs_data = pytest.mark.realdata  # skipped without the recordings (tests/conftest.py)
 
 
 def test_constant_turn_model_runs_on_gaps():

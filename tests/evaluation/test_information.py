@@ -126,7 +126,7 @@ def test_the_labelled_variants_do_see_the_future(plaza, goal):
     _check(scen, scen.episodes(), expect_same=False)
 
 
-@pytest.mark.skipif(find_data_root() is None, reason="ETH/UCY data not found: set GSC_DATA_ROOT")
+@pytest.mark.realdata
 def test_beliefs_and_commands_are_blind_to_the_future_real_zara1():
     """The real recording with the shipped leave-one-scene-out human model."""
     human = HumanCheckpoint(str(REPO / "checkpoints" / "human_loo_zara1.pt"))

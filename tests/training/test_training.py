@@ -29,7 +29,7 @@ REPO = Path(__file__).resolve().parents[2]
 RECIPE_LOO = REPO / "training" / "human_loo.yaml"
 RECIPE_ALL = REPO / "training" / "human_eth_ucy.yaml"
 DATA = find_data_root()
-needs_data = pytest.mark.skipif(DATA is None, reason="ETH/UCY data not found: set GSC_DATA_ROOT")
+needs_data = pytest.mark.realdata  # skipped without the recordings (tests/conftest.py)
 
 QUIET = dict(enable_progress_bar=False)
 
