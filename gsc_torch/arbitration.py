@@ -213,8 +213,9 @@ class GSCArbiter(Arbiter):
         top, idx = torch.topk(log_coef, k, dim=-1)
         used = torch.arange(k, device=idx.device) < n_keep.unsqueeze(-1)
         top = top.masked_fill(~used, float("-inf"))
-        shift, cov, mu_r = _blend(pw, idx)  # only the kept pairs pay for their solves and covariances
-        pairs = torch.stack([idx // Kr, idx % Kr], dim=-1).masked_fill(~used.unsqueeze(-1), -1)
+        ih, ir = idx // Kr, idx % Kr
+        shift, cov, mu_r = _blend(pw, idx, ih, ir)  # only the kept pairs pay for their solves and covariances
+        pairs = torch.stack([ih, ir], dim=-1).masked_fill(~used.unsqueeze(-1), -1)
 
         lse = logsumexp(log_coef)
         if self.coefficient == "normalized":

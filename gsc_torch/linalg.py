@@ -58,8 +58,8 @@ def psd_safe_cholesky(
     Under ``torch.compile`` / ``torch.export`` no data-dependent check can run: the factor is
     returned as computed (failures surface as NaN). Validate inputs eagerly first in that case.
     """
-    if matrix.shape[-1] == 2 and not _is_tracing():
-        L2 = _cholesky_2x2(matrix)
+    if matrix.shape[-1] == 2:  # traced: no check (as below), and no LAPACK call for AOTInductor to proxy
+        L2 = _cholesky_2x2(matrix, check=not _is_tracing())
         if L2 is not None:
             return L2
     L, info = torch.linalg.cholesky_ex(matrix)
@@ -92,7 +92,7 @@ def psd_safe_cholesky(
     )
 
 
-def _cholesky_2x2(matrix: torch.Tensor) -> torch.Tensor | None:
+def _cholesky_2x2(matrix: torch.Tensor, check: bool = True) -> torch.Tensor | None:
     """Closed-form factor of ``(... x 2 x 2)`` SPD matrices (elementwise: LAPACK's per-matrix call
     overhead dominates at this size); ``None`` if any matrix is not PD, so the caller falls back to
     the jittered path with its diagnostics."""
@@ -101,7 +101,7 @@ def _cholesky_2x2(matrix: torch.Tensor) -> torch.Tensor | None:
     l11 = a.sqrt()  # NaN where a < 0, then r is NaN and the check below fails
     l21 = 0.5 * (b1 + b2) / l11
     r = c - l21 * l21
-    if not bool((r > 0).all()):
+    if check and not bool((r > 0).all()):
         return None
     return torch.stack([l11, torch.zeros_like(l11), l21, r.sqrt()], -1).unflatten(-1, (2, 2))
 

@@ -99,9 +99,40 @@ class _Pairwise(NamedTuple):
     mahalanobis: torch.Tensor  # ... Kh Kr
     factor: torch.Tensor | None  # ... Kh Kr C n n, Cholesky of S = Σ_h + Σ_r (None: n = 2, see below)
     whitened: torch.Tensor | None  # ... Kh Kr C n, L^{-1} (μ_h - μ_r)
-    # n = 2: the factor's entries l11, l21, l22 and the whitened residual z1, z2, each ... Kh Kr C
-    # (elementwise, structure of arrays; no 2 x 2 tensor is assembled for the pairs that are dropped)
-    parts: tuple[torch.Tensor, ...] | None = None
+    # n = 2: each side's entries (a, b, c, x, y) of covariance and mean as ``5 ... K C`` (structure
+    # of arrays); the kept pairs recompute their factor from them (no pair is assembled as 2 x 2)
+    parts: tuple[torch.Tensor, torch.Tensor] | None = None
+
+
+def _soa(m: GaussianMixture) -> torch.Tensor:
+    """``5 x ... x K x C``: the entries ``a, b, c`` of each 2 x 2 covariance block (the
+    off-diagonal as the mean of both triangles: gradients come out symmetric, as LAPACK's do) and
+    the block's mean ``x, y``."""
+    a, b1, b2, c = m.block_covariance.flatten(-2).unbind(-1)
+    x, y = m.loc_blocks.unbind(-1)
+    return torch.stack([a, 0.5 * (b1 + b2), c, x, y])  # fields first: each one contiguous
+
+
+def _sum_blocks(t: torch.Tensor) -> torch.Tensor:
+    """Sum over the trailing block dimension (a view for one block: a sum of one term is exact)."""
+    return t.squeeze(-1) if t.shape[-1] == 1 else t.sum(-1)
+
+
+def _factor_soa(h: tuple[torch.Tensor, ...], r: tuple[torch.Tensor, ...], check: bool) -> tuple[torch.Tensor, ...] | None:
+    """``S = Σ_h + Σ_r`` factorised and ``Δ = μ_h - μ_r`` whitened entrywise for 2 x 2 blocks:
+    ``l11, l21, l22, z1, z2`` (broadcast of ``h`` and ``r``); ``None`` where ``check`` and some
+    ``S`` is not numerically PD, so the caller takes the jittered, diagnosed path."""
+    ha, hb, hc, hx, hy = h
+    ra, rb, rc, rx, ry = r
+    l11 = (ha + ra).sqrt()
+    l21 = (hb + rb) / l11
+    rest = (hc + rc) - l21 * l21
+    if check and not bool((rest > 0).all()):
+        return None
+    l22 = rest.sqrt()
+    z1 = (hx - rx) / l11
+    z2 = ((hy - ry) - l21 * z1) / l22
+    return l11, l21, l22, z1, z2
 
 
 def _pairwise(human: GaussianMixture, robot: GaussianMixture, coefficient: Coefficient) -> _Pairwise:
@@ -114,46 +145,26 @@ def _pairwise(human: GaussianMixture, robot: GaussianMixture, coefficient: Coeff
         raise ValueError(f"coefficient must be 'normalized' or 'paper', got {coefficient!r}")
     human, robot = _align(human, robot)
     D = human.event_size
+    log_w = human.log_weights.unsqueeze(-1) + robot.log_weights.unsqueeze(-2)
     if D // human.num_blocks == 2:
-        parts = _factor_2x2(human, robot)
+        hs, rs = _soa(human), _soa(robot)
+        parts = _factor_soa(hs.unsqueeze(-2).unbind(0), rs.unsqueeze(-3).unbind(0), not _is_tracing())
         if parts is not None:
-            l11, l21, l22, z1, z2 = parts
-            maha = (z1 * z1 + z2 * z2).sum(-1)
-            log_w = human.log_weights.unsqueeze(-1) + robot.log_weights.unsqueeze(-2)
+            l11, _, l22, z1, z2 = parts
+            maha = _sum_blocks(z1 * z1 + z2 * z2)
             log_pz = -0.5 * maha
-            log_norm = log_w + (log_pz - ((l11 * l22).log().sum(-1) + 0.5 * D * LOG_2PI))
+            log_norm = log_w + (log_pz - (_sum_blocks((l11 * l22).log()) + 0.5 * D * LOG_2PI))
             log_coef = log_norm if coefficient == "normalized" else log_w + log_pz
-            return _Pairwise(human, robot, log_coef, log_norm, maha, None, None, parts)
+            return _Pairwise(human, robot, log_coef, log_norm, maha, None, None, (hs, rs))
     S = human.block_covariance.unsqueeze(-4) + robot.block_covariance.unsqueeze(-5)  # ... Kh Kr C n n
     L = psd_safe_cholesky(S, name="human + robot covariance", batch_ndim=len(human.batch_shape))
     diff = human.loc_blocks.unsqueeze(-3) - robot.loc_blocks.unsqueeze(-4)  # ... Kh Kr C n
     z = solve_lower(L, diff)
     maha = z.pow(2).sum((-1, -2))
-    log_w = human.log_weights.unsqueeze(-1) + robot.log_weights.unsqueeze(-2)
     log_pz = -0.5 * maha  # log Z^{-1}
     log_norm = log_w + (log_pz - (block_half_log_det(L) + 0.5 * D * LOG_2PI))
     log_coef = log_norm if coefficient == "normalized" else log_w + log_pz
     return _Pairwise(human, robot, log_coef, log_norm, maha, L, z)
-
-
-def _factor_2x2(human: GaussianMixture, robot: GaussianMixture) -> tuple[torch.Tensor, ...] | None:
-    """``S = Σ_h + Σ_r`` factorised and ``Δ`` whitened entrywise for 2 x 2 blocks; ``None`` where
-    some ``S`` is not numerically PD (eagerly), so the caller takes the jittered, diagnosed path."""
-    ha, hb1, hb2, hc = human.block_covariance.unsqueeze(-4).flatten(-2).unbind(-1)  # ... Kh 1 C
-    ra, rb1, rb2, rc = robot.block_covariance.unsqueeze(-5).flatten(-2).unbind(-1)  # ... 1 Kr C
-    a, c = ha + ra, hc + rc
-    # the off-diagonal as the mean of both triangles: gradients come out symmetric, as LAPACK's do
-    b = 0.5 * ((hb1 + hb2) + (rb1 + rb2))
-    l11 = a.sqrt()
-    l21 = b / l11
-    rest = c - l21 * l21
-    if not _is_tracing() and not bool((rest > 0).all()):
-        return None
-    l22 = rest.sqrt()
-    dx, dy = (human.loc_blocks.unsqueeze(-3) - robot.loc_blocks.unsqueeze(-4)).unbind(-1)  # ... Kh Kr C
-    z1 = dx / l11
-    z2 = (dy - l21 * z1) / l22
-    return l11, l21, l22, z1, z2
 
 
 def _take(t: torch.Tensor, index: torch.Tensor, event_dims: int) -> torch.Tensor:
@@ -171,11 +182,48 @@ def _take(t: torch.Tensor, index: torch.Tensor, event_dims: int) -> torch.Tensor
     return t.reshape(P * K, *event).index_select(0, rows).reshape(*index.shape, *event)
 
 
-def _blend(pw: _Pairwise, index: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def _blend_soa(
+    hs: torch.Tensor, rs: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`_blend` for 2 x 2 blocks, entrywise from the pairs' entries ``hs, rs (5 x ... x C)``.
+
+    The factor and whitened residual are recomputed exactly as in :func:`_pairwise` (the same
+    operations on the same entries); then ``S^{-1} Δ = L^{-T} z``, the shift ``Σ_r S^{-1} Δ`` and
+    ``Σ_h S^{-1} Σ_r`` (symmetrised) in closed form.
+    """
+    h, r = hs.unbind(0), rs.unbind(0)
+    parts = _factor_soa(h, r, False)
+    assert parts is not None
+    l11, l21, l22, z1, z2 = parts
+    ha, hb, hc = h[:3]
+    ra, rb, rc, rx, ry = r
+    v2 = z2 / l22  # L^{-T} z
+    v1 = (z1 - l21 * v2) / l11
+    shift = torch.stack([ra * v1 + rb * v2, rb * v1 + rc * v2], -1)
+    d22 = l22 * l22
+
+    def solve(c1: torch.Tensor, c2: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:  # S^{-1} [c1, c2]^T
+        y1 = c1 / l11
+        t2 = (c2 - l21 * y1) / d22
+        return (y1 - l21 * t2) / l11, t2
+
+    m11, m21 = solve(ra, rb)
+    m12, m22 = solve(rb, rc)
+    c11 = ha * m11 + hb * m21
+    c22 = hb * m12 + hc * m22
+    c12 = 0.5 * ((ha * m12 + hb * m22) + (hb * m11 + hc * m21))
+    cov = torch.stack([c11, c12, c12, c22], -1).unflatten(-1, (2, 2))
+    return shift, cov, torch.stack([rx, ry], -1)
+
+
+def _blend(
+    pw: _Pairwise, index: torch.Tensor | None = None, ih: torch.Tensor | None = None, ir: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Blended means ``(... x k x D)``, covariance blocks ``(... x k x C x n x n)`` and, for the
     caller that wants to work in a local frame, the robot means ``(... x k x C x n)`` they start from.
 
-    ``index (... x k)`` selects flat (human-major) pairs; ``None`` computes all ``K_h K_r``.
+    ``index (... x k)`` selects flat (human-major) pairs (``ih, ir``: its human and robot modes,
+    if the caller has them); ``None`` computes all ``K_h K_r``.
     Only the selected pairs are gathered and pay for their solves and O(n^3) covariance products.
     """
     h, r = pw.human, pw.robot
@@ -183,30 +231,28 @@ def _blend(pw: _Pairwise, index: torch.Tensor | None = None) -> tuple[torch.Tens
     C, D = h.num_blocks, h.event_size
     n = D // C
     batch = pw.log_coefficient.shape[:-2]
-    if pw.parts is not None:  # n = 2: gather the kept pairs' entries, assemble only their factors
-        if index is not None and index.numel() * C > 4096:  # large: gather each part (no interleaving copy)
-            gi = index.unsqueeze(-1).expand(*index.shape, C)
-            l11, l21, l22, z1, z2 = (t.flatten(-3, -2).gather(-2, gi) for t in pw.parts)
-        else:  # small: one stack, one gather (fewer ops)
-            stacked = torch.stack(pw.parts, -1).flatten(-4, -3)  # ... Kh*Kr C 5 (the parts are full-sized)
-            if index is not None:
-                stacked = stacked.gather(-3, index[..., None, None].expand(*index.shape, C, 5))
-            l11, l21, l22, z1, z2 = stacked.unbind(-1)
-        L = torch.stack([l11, torch.zeros_like(l11), l21, l22], -1).unflatten(-1, (2, 2))
-        z = torch.stack([z1, z2], -1)
-    else:
-        assert pw.factor is not None and pw.whitened is not None
-        L = pw.factor.flatten(-5, -4)  # ... Kh*Kr C n n (a view: factor is contiguous)
-        z = pw.whitened.flatten(-4, -3)
-        if index is not None:
-            L, z = _take(L, index, 3), _take(z, index, 2)
+    if index is not None and (ih is None or ir is None):
+        ih, ir = index // Kr, index % Kr
+    if pw.parts is not None:  # n = 2: gather the kept pairs' entries, recompute only their factors
+        hs, rs = pw.parts  # 5 ... K C
+        if ih is None or ir is None:
+            hs = hs.unsqueeze(-2).expand(5, *batch, Kh, Kr, C).flatten(-3, -2)
+            rs = rs.unsqueeze(-3).expand(5, *batch, Kh, Kr, C).flatten(-3, -2)
+        else:
+            hs = hs.gather(-2, ih.unsqueeze(-1).expand(5, *ih.shape, C))
+            rs = rs.gather(-2, ir.unsqueeze(-1).expand(5, *ir.shape, C))
+        return _blend_soa(hs, rs)
+    assert pw.factor is not None and pw.whitened is not None
+    L = pw.factor.flatten(-5, -4)  # ... Kh*Kr C n n (a view: factor is contiguous)
+    z = pw.whitened.flatten(-4, -3)
+    if index is not None:
+        L, z = _take(L, index, 3), _take(z, index, 2)
     cov_h, cov_r, mu_r = h.block_covariance, r.block_covariance, r.loc_blocks
-    if index is None:
+    if ih is None or ir is None:
         cov_h = cov_h.unsqueeze(-4).expand(*batch, Kh, Kr, C, n, n).flatten(-5, -4)
         cov_r = cov_r.unsqueeze(-5).expand(*batch, Kh, Kr, C, n, n).flatten(-5, -4)
         mu_r = mu_r.unsqueeze(-4).expand(*batch, Kh, Kr, C, n).flatten(-4, -3)
     else:
-        ih, ir = index // Kr, index % Kr
         cov_h, cov_r, mu_r = _take(cov_h, ih, 3), _take(cov_r, ir, 3), _take(mu_r, ir, 2)
     shift = (cov_r @ solve_lower_t(L, z).unsqueeze(-1)).squeeze(-1)  # Σ_r S^{-1} Δ
     cov = cov_h @ cholesky_solve(cov_r, L)
