@@ -6,7 +6,9 @@ samples are used: a window never spans a gap unless ``max_gap`` allows linear in
 short gaps, and windows lost to gaps are counted in :class:`WindowStats`.
 
 :func:`neighbours_at` and :func:`crowd_window` give the other agents' positions at exact sample
-times, for interaction-aware models and for evaluating against the real crowd.
+times, for interaction-aware models and for evaluating against the real crowd. (The crowd replay
+scenarios grid each recording instead, interpolating walkers annotated off the ``dt`` phase; on
+recordings annotated in phase both give the same crowd.)
 """
 
 from __future__ import annotations

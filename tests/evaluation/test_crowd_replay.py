@@ -47,15 +47,19 @@ def test_detour_model_splits_around_a_blocker():
     assert float(paths[0, 1].max()) > 0.8 and float(paths[1, 1].min()) < -0.6  # left and right of it
 
 
-@needs_data
-def test_crowd_table_matches_the_data_layer():
+def _crowd_table_matches_the_data_layer(root, episodes: int = 5):
+    """The scenario's crowd (its scene table, gathered around t0) equals the data layer's
+    :func:`crowd_window` of exact samples, on a recording annotated in phase (zara1)."""
     scen = CrowdReplayScenario(["zara1"], ConstantTurnHumanModel(), DetourRobotModel(), stride=25)
-    scen.setup(RunContext(data_root=str(ROOT)))
-    specs = scen.episodes()[:5]
+    scen.setup(RunContext(data_root=str(root)))
+    specs = scen.episodes()[:episodes]
+    assert len(specs) == episodes
     batch = scen.build(specs)
-    rec = load_scene("zara1", ROOT)[0]
+    rec = load_scene("zara1", root)[0]
+    people = 0
     for i, sp in enumerate(specs):
         ref = crowd_window(rec, sp.info["agent"], sp.info["t0"], steps=13, dt=0.4, offset=0, tol=1e-3)
+        people += ref.shape[1]
         got = batch.people[i]
         got = got[:, torch.isfinite(got).any(0).any(-1)]  # drop padding columns
         assert got.shape == ref.shape
@@ -65,6 +69,18 @@ def test_crowd_table_matches_the_data_layer():
         assert torch.allclose(batch.start[i], torch.tensor(track.xy[k]))
         assert torch.allclose(batch.reference[i, -1], torch.tensor(track.xy[k + 12]))
         assert torch.allclose(batch.goal[i], torch.tensor(track.xy[-1]))  # the destination: the track's end
+    assert people > 0  # there is a crowd to compare
+
+
+def test_crowd_table_matches_the_data_layer_synthetic(tmp_path):
+    from .plaza import write_plaza
+
+    _crowd_table_matches_the_data_layer(write_plaza(tmp_path / "plaza"), episodes=12)
+
+
+@needs_data
+def test_crowd_table_matches_the_data_layer():
+    _crowd_table_matches_the_data_layer(ROOT)
 
 
 @needs_data

@@ -54,6 +54,10 @@ class _SceneTable:
     consecutive samples of a track no more than ``1.5 dt`` apart, positions are interpolated
     linearly onto the grid; longer gaps stay NaN. Samples on the grid are exact.
     ``track_end (A x 2)``: each agent's last recorded position (their destination).
+
+    Not a view of :func:`gsc_torch.data.crowd_window`, nor it of this: that one returns exact
+    samples only, at any times (no grid needed), so off-phase walkers are absent there and
+    interpolated here. On a recording annotated in phase the two agree (a test checks it).
     """
 
     name: str
