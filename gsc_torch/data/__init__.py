@@ -10,6 +10,7 @@ from .datasets import (
     SCENES,
     TEST_SCENES,
     data_root,
+    eth_ucy_logs,
     find_data_root,
     leave_one_out,
     load_destinations,
@@ -19,6 +20,7 @@ from .datasets import (
     obstacle_map,
     scene_files,
 )
+from .logs import LogSpec, as_log_spec, expand_paths, load_logs, recording_group
 from .readers import (
     ANNOTATION_DT,
     LOG_FORMATS,
@@ -29,6 +31,7 @@ from .readers import (
     read_rosbag,
     read_trajnetpp,
 )
+from .resample import RecordingWarning, ResampleSummary, check_walking_speeds, resample_recording, warn_short
 from .synthetic import synthetic_walks
 from .tracks import LogFormatError, ReadSummary, Recording, Track
 from .windows import (
@@ -64,11 +67,23 @@ __all__ = [
     "find_data_root",
     "scene_files",
     "load_scene",
+    "eth_ucy_logs",
     "leave_one_out",
     "load_destinations",
     "load_groups",
     "load_homography",
     "obstacle_map",
+    # your own logs
+    "LogSpec",
+    "as_log_spec",
+    "expand_paths",
+    "load_logs",
+    "recording_group",
+    "RecordingWarning",
+    "ResampleSummary",
+    "resample_recording",
+    "check_walking_speeds",
+    "warn_short",
     # synthetic
     "synthetic_walks",
     # windows

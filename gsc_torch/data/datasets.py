@@ -26,7 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .readers import _iter_lines, _number, read_eth_ucy, read_obsmat
+from .logs import LogSpec, load_logs
+from .readers import _iter_lines, _number
 from .tracks import LogFormatError, Recording
 
 __all__ = [
@@ -38,6 +39,7 @@ __all__ = [
     "find_data_root",
     "scene_files",
     "load_scene",
+    "eth_ucy_logs",
     "leave_one_out",
     "load_destinations",
     "load_groups",
@@ -124,31 +126,39 @@ def scene_files(scene: str, root: str | os.PathLike[str] | None = None) -> list[
     return paths
 
 
-def load_scene(scene: str, root: str | os.PathLike[str] | None = None) -> list[Recording]:
-    """Read every file of a scene.
+def eth_ucy_logs(scenes: list[str] | tuple[str, ...], root: str | os.PathLike[str] | None = None) -> list[LogSpec]:
+    """The ETH/UCY preset: one :class:`~gsc_torch.data.logs.LogSpec` per file of each scene.
 
-    Parameters
-    ----------
-    scene : str
-        One of :data:`SCENES`: ``eth``, ``hotel``, ``univ``, ``zara1``, ``zara2``, ``zara3``,
-        ``uni_examples``.
-    root : str or os.PathLike, optional
-        Data root; default from ``GSC_DATA_ROOT``.
-
-    Returns
-    -------
-    list of Recording
-        One per file, named ``"<scene>/<file stem>"`` (for example ``"univ/students003"``), time in
-        seconds with 0.4 s between annotations.
+    Each file is named ``"<scene>/<file stem>"`` (its group is the scene), read with its own
+    reader (``obsmat`` for ``eth``, the four-column benchmark format at 25 frames per second for
+    the others) and kept as annotated (every 0.4 s; ``resample=False``).
     """
-    out = []
-    for p in scene_files(scene, root):
-        name = f"{scene}/{p.stem}"
-        if p.name == "obsmat.txt":
-            out.append(read_obsmat(p, name=name))
-        else:
-            out.append(read_eth_ucy(p, seconds_per_frame=0.04, name=name))
-    return out
+    specs = []
+    for scene in scenes:
+        for p in scene_files(scene, root):
+            name = f"{scene}/{p.stem}"
+            if p.name == "obsmat.txt":
+                specs.append(LogSpec(path=str(p), format="obsmat", name=name, resample=False))
+            else:
+                specs.append(LogSpec(path=str(p), format="eth_ucy", name=name, reader={"seconds_per_frame": 0.04}, resample=False))
+    return specs
+
+
+def load_scene(scene: str, root: str | os.PathLike[str] | None = None) -> list[Recording]:
+    """Read every file of a scene (the :func:`eth_ucy_logs` preset through
+    :func:`~gsc_torch.data.logs.load_logs`).
+
+    Args:
+        scene: one of :data:`SCENES`: ``eth``, ``hotel``, ``univ``, ``zara1``, ``zara2``,
+            ``zara3``, ``uni_examples``.
+        root: data root; default from ``GSC_DATA_ROOT``.
+
+    Returns:
+        One recording per file, named ``"<scene>/<file stem>"`` (for example
+        ``"univ/students003"``), time in seconds with 0.4 s between annotations.
+    """
+    _check_scene(scene)
+    return [rec for rec, _ in load_logs(eth_ucy_logs([scene], root), dt=0.4)]
 
 
 def leave_one_out(test_scene: str, include_extras: bool = True) -> tuple[list[str], list[str]]:

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import glob
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +26,7 @@ from .readers import read_log
 from .resample import ResampleSummary, check_walking_speeds, resample_recording
 from .tracks import Recording, Track
 
-__all__ = ["LogSpec", "load_logs", "expand_paths"]
+__all__ = ["LogSpec", "as_log_spec", "load_logs", "expand_paths", "recording_group"]
 
 
 @dataclass
@@ -41,6 +41,10 @@ class LogSpec:
         unit_scale: metres per position unit of the file (0.001 for millimetres).
         time_scale: seconds per time unit of the file (after the reader's own frame rate).
         reader: keyword arguments of the reader (``columns``, ``seconds_per_frame``, ``topic``, ...).
+        resample: put the tracks on the grid ``k · dt`` (default). ``False`` for files already
+            annotated every ``dt`` (the ETH/UCY preset): the samples are kept as they are and
+            windows break at any other spacing; a file at another rate then gives no windows,
+            which the data module reports as an error naming the file.
     """
 
     path: str
@@ -49,6 +53,7 @@ class LogSpec:
     unit_scale: float = 1.0
     time_scale: float = 1.0
     reader: dict[str, Any] = field(default_factory=dict)
+    resample: bool = True
 
     def __post_init__(self) -> None:
         for k in ("unit_scale", "time_scale"):
@@ -78,8 +83,31 @@ def _scaled(rec: Recording, unit: float, time: float) -> Recording:
                      meta=dict(rec.meta, unit_scale=unit, time_scale=time))
 
 
+def as_log_spec(spec: LogSpec | str | dict[str, Any], where: str = "logs") -> LogSpec:
+    """A :class:`LogSpec` from a spec, a bare path / glob, or a config mapping (keys named on error)."""
+    if isinstance(spec, LogSpec):
+        return spec
+    if isinstance(spec, (str, os.PathLike)):
+        return LogSpec(path=os.fspath(spec))
+    if isinstance(spec, dict):
+        unknown = sorted(set(spec) - {f.name for f in fields(LogSpec)})
+        if unknown:
+            raise ValueError(f"{where}: unknown key(s) {unknown} in {spec!r}; expected {[f.name for f in fields(LogSpec)]}")
+        if "path" not in spec:
+            raise ValueError(f"{where}: {spec!r} has no 'path'")
+        return LogSpec(**spec)
+    raise ValueError(f"{where}: expected a path or a mapping with 'path', got {spec!r}")
+
+
+def recording_group(name: str) -> str:
+    """The group a recording belongs to: its name up to the first ``/`` (the spec's ``name`` for a
+    glob, the scene for the ETH/UCY preset), else the name itself."""
+    return name.split("/", 1)[0]
+
+
 def load_logs(specs: list[LogSpec], dt: float, *, max_gap: float | None = None) -> list[tuple[Recording, ResampleSummary]]:
-    """Every log of ``specs`` on the grid ``k · dt``, with what resampling did to it.
+    """Every log of ``specs`` on the grid ``k · dt``, with what resampling did to it (a spec with
+    ``resample=False`` is kept as read; its summary then records no change).
 
     Raises:
         FileNotFoundError: a path or glob that matches nothing.
@@ -98,6 +126,10 @@ def load_logs(specs: list[LogSpec], dt: float, *, max_gap: float | None = None) 
             names.add(name)
             rec = _scaled(rec, float(spec.unit_scale), float(spec.time_scale))
             rec = Recording(name, rec.source, rec.tracks, rows=rec.rows, ignored_columns=rec.ignored_columns, meta=rec.meta)
-            check_walking_speeds(rec, where=str(path))
-            out.append(resample_recording(rec, dt, max_gap=max_gap))
+            check_walking_speeds(rec, where=rec.source or str(path))
+            if spec.resample:
+                out.append(resample_recording(rec, dt, max_gap=max_gap))
+            else:
+                n = sum(len(tr.t) for tr in rec.tracks.values())
+                out.append((rec, ResampleSummary(len(rec.tracks), len(rec.tracks), 0, n, n, 0)))
     return out

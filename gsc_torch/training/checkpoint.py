@@ -1,13 +1,18 @@
-"""Checkpoints from Lightning runs: export the plain human-model file at the end of ``fit``.
+"""Checkpoints from Lightning runs: export the plain human-model file and its card at the end of ``fit``.
 
 The file format and the loaders live in :mod:`gsc_torch.models.human_checkpoint` (plain torch,
 no Lightning needed to load); this module re-exports them and adds :class:`ExportHumanModel`,
 the callback that writes ``human_model.pt`` into the run directory (or a given path) when a fit
-ends, on rank 0 only, atomically.
+ends, on rank 0 only, atomically, and beside it the generated model card ``human_model.md``
+(:mod:`gsc_torch.training.card`: the data, the split, held-out metrics beside constant
+velocity and a Kalman filter).
 """
 
 from __future__ import annotations
 
+import os
+import shlex
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -44,15 +49,20 @@ class ExportHumanModel(pl.Callback):
             ``trainer.log_dir`` (the logger's version folder, or ``default_root_dir``).
         filename: file name inside the run dir when ``path`` is not given.
         enabled: set ``False`` to write nothing (in-process helpers, tests).
+        card: also write the model card (the checkpoint's path with ``.md``), with held-out
+            metrics when the data module has a test split.
 
-    After the fit, :attr:`last_path` is the file written (``None`` if none).
+    After the fit, :attr:`last_path` is the file written (``None`` if none) and
+    :attr:`last_card` the card (``None`` if none).
     """
 
-    def __init__(self, path: str | None = None, filename: str = "human_model.pt", enabled: bool = True) -> None:
+    def __init__(self, path: str | None = None, filename: str = "human_model.pt", enabled: bool = True, card: bool = True) -> None:
         self.path = path
         self.filename = filename
         self.enabled = enabled
+        self.card = card
         self.last_path: Path | None = None
+        self.last_card: Path | None = None
 
     def target(self, trainer: pl.Trainer) -> Path:
         if self.path is not None:
@@ -77,3 +87,28 @@ class ExportHumanModel(pl.Callback):
         save_checkpoint(model, path, meta=meta)
         self.last_path = path
         rank_zero_info(f"exported human model to {path}")
+        if self.card and dm is not None and hasattr(dm, "describe"):
+            self.last_card = self.write_card(path, model, dm)
+            rank_zero_info(f"wrote its model card to {self.last_card}")
+
+    @staticmethod
+    def write_card(path: Path, model: Any, dm: Any) -> Path:
+        """Score ``model`` on the data module's held-out windows and write ``path.with_suffix('.md')``."""
+        from .card import heldout_metrics, model_card
+
+        test = getattr(dm, "test", None)
+        metrics = None
+        heldout = "no held-out windows"
+        if test is not None and len(test) > 0:
+            metrics = heldout_metrics(model, test.obs, test.fut, dm.train.obs, dm.train.fut)
+            heldout = f"the {len(test):,} held-out windows ({', '.join(dm.describe().get('test_scenes', []))})"
+        command = " ".join(["gsc-train", *(shlex.quote(a) for a in sys.argv[1:])]) if Path(sys.argv[0]).name.startswith("gsc-train") else None
+        text = model_card(path.name, dm.describe(), metrics, heldout=heldout, model=model, command=command)
+        card = path.with_suffix(".md")
+        tmp = card.with_name(f".{card.name}.tmp{os.getpid()}")
+        try:
+            tmp.write_text(text)
+            os.replace(tmp, card)
+        finally:
+            tmp.unlink(missing_ok=True)
+        return card

@@ -1,15 +1,22 @@
-"""Leave-one-scene-out ETH/UCY windows for Lightning, full-batch and sharded across processes.
+"""Training windows from recordings for Lightning: your logs or the ETH/UCY preset, split, sharded.
 
-:class:`TrajectoryDataModule` reads the scenes with :mod:`gsc_torch.data`, cuts
-``obs_len + horizon`` windows, and serves
+:class:`TrajectoryDataModule` reads a list of logs (:class:`~gsc_torch.data.logs.LogSpec`: any
+format the readers know, units, frame rate, resampled onto ``dt``) or the ETH/UCY preset
+(:func:`~gsc_torch.data.eth_ucy_logs`, the same path with scene names), splits them (leave
+recordings out, given lists, or by time within each recording), cuts ``obs_len + horizon``
+windows, and serves
 
 * ``train``: **one** batch per process holding that process's shard of all training windows
   (every ``world_size``-th window, starting at the rank), plus the global window count, so a
   loss ``shard sum / global count * world_size`` averaged by DDP equals the full-batch loss;
 * ``val`` / ``test``: the held-out scene's windows in chunks of ``eval_batch_size`` (each
   process takes every ``world_size``-th window). Validation only reports metrics; nothing is
-  selected on it. With ``test_scene=None`` every scene trains and ``val`` is every 20th training
-  window.
+  selected on it. Without a test split every recording trains and ``val`` is every 20th
+  training window.
+
+Recordings are grouped by the part of their name before ``/`` (the scene of the preset; the
+``name`` of a glob spec; otherwise the file's stem): a group is what "a scene" means to the model
+(goal statistics are learned per group) and what split patterns match besides full names.
 
 The loaders are :class:`BatchList` sequences of dict batches (not ``DataLoader`` objects): the whole
 training set is one tensor batch, so there is nothing for worker processes or samplers to do.
@@ -19,6 +26,9 @@ for the closed-form fits (k-means of the modes, goals), which are then identical
 
 from __future__ import annotations
 
+import fnmatch
+import math
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -29,12 +39,16 @@ from ..data import (
     DATA_ROOT_ENV,
     SCENES,
     TEST_SCENES,
+    Recording,
+    TrajectoryWindows,
     concat_windows,
     data_root,
+    eth_ucy_logs,
     extract_windows,
     leave_one_out,
-    load_scene,
 )
+from ..data.logs import LogSpec, as_log_spec, load_logs, recording_group
+from ..data.resample import RecordingWarning, warn_short
 from ..data.synthetic import synthetic_walks
 
 __all__ = ["TrajectoryDataModule", "WindowSet", "BatchList"]
@@ -85,23 +99,51 @@ class WindowSet:
         return WindowSet(self.obs[index], self.fut[index], self.track_end[index], self.scene[index], self.scenes)
 
 
+SPLITS = ("leave_one_out", "lists", "time")
+
+
 class TrajectoryDataModule(pl.LightningDataModule):
-    """ETH/UCY (or synthetic) windows with a leave-one-scene-out split.
+    """Windows of recordings (your logs, or the ETH/UCY preset) with a train / test split.
+
+    Two ways to name the data:
+
+    * ``logs``: a list of :class:`~gsc_torch.data.logs.LogSpec` (or bare paths / globs), read
+      with their formats, units and frame rates and resampled onto ``dt`` (gaps up to
+      ``max_gap`` seconds interpolated, longer ones split a track). ``split`` chooses the test
+      part: ``"leave_one_out"`` (the recordings or groups matching ``test_logs``; none: train
+      on everything), ``"lists"`` (``train_logs`` and ``test_logs``, both given, disjoint) or
+      ``"time"`` (the last ``test_fraction`` of each recording's time span; windows that
+      straddle the cut are dropped and counted). Patterns are shell globs matched against a
+      recording's name or its group.
+    * the ETH/UCY preset (``logs`` not given): leave-one-scene-out with ``test_scene`` (one of
+      ``eth, hotel, univ, zara1, zara2``, or ``None`` to train on every scene), the data under
+      ``data_root`` / ``GSC_DATA_ROOT``; the same loading path as ``logs`` with
+      :func:`~gsc_torch.data.eth_ucy_logs`.
+
+    A mismatch is an error or a :class:`~gsc_torch.data.RecordingWarning` naming the file, never
+    a silent empty dataset: a file that gives no windows warns (tracks shorter than one window,
+    or a rate that is not ``dt`` with ``resample: false``, which is an error); an empty training
+    or test split is an error that lists what each file gave.
 
     Args:
-        test_scene: held-out scene (one of ``eth, hotel, univ, zara1, zara2``), or ``None`` to
-            train on every scene (``train_scenes`` or all of :data:`gsc_torch.data.SCENES`).
-        data_root: folder holding ``eth_ucy/``; default the ``GSC_DATA_ROOT`` environment variable.
+        test_scene: ETH/UCY preset: the held-out scene, or ``None``.
+        data_root: ETH/UCY preset: folder holding ``eth_ucy/``; default ``GSC_DATA_ROOT``.
         obs_len, horizon, dt: window layout (8 + 12 at 0.4 s in the usual protocol).
-        include_extras: also train on ``zara3`` and ``uni_examples``.
-        train_scenes: explicit training scenes (overrides the leave-one-out choice).
-        max_train_windows: keep at most this many training windows (evenly strided; for quick runs).
+        include_extras: ETH/UCY preset: also train on ``zara3`` and ``uni_examples``.
+        train_scenes: ETH/UCY preset: explicit training scenes (overrides leave-one-out).
+        max_train_windows: keep at most this many training windows (evenly strided; quick runs).
         max_eval_windows: likewise for the validation / test windows.
         eval_batch_size: windows per validation / test batch.
-        source: ``"eth_ucy"`` (real recordings) or ``"synthetic"`` (:func:`synthetic_walks`,
-            for tests without data).
+        source: ``"logs"`` (default when ``logs`` is given), ``"eth_ucy"`` (default otherwise)
+            or ``"synthetic"`` (:func:`~gsc_torch.data.synthetic_walks`, tests without data).
         synthetic_size: windows per synthetic split.
         seed: seed of the synthetic windows.
+        logs: the recordings (see above).
+        split: ``"leave_one_out"``, ``"lists"`` or ``"time"``.
+        test_logs: held-out recordings / groups (patterns).
+        train_logs: training recordings / groups (patterns; ``split="lists"`` only).
+        test_fraction: ``split="time"``: the share of each recording's time span held out.
+        max_gap: longest gap (s) bridged by interpolation when resampling (default ``2 dt``).
     """
 
     def __init__(
@@ -116,15 +158,40 @@ class TrajectoryDataModule(pl.LightningDataModule):
         max_train_windows: int | None = None,
         max_eval_windows: int | None = None,
         eval_batch_size: int = 4096,
-        source: str = "eth_ucy",
+        source: str | None = None,
         synthetic_size: int = 2000,
         seed: int = 0,
+        logs: list[LogSpec | str] | None = None,
+        split: str = "leave_one_out",
+        test_logs: list[str] | None = None,
+        train_logs: list[str] | None = None,
+        test_fraction: float = 0.2,
+        max_gap: float | None = None,
     ) -> None:
         super().__init__()
-        if source not in ("eth_ucy", "synthetic"):
-            raise ValueError(f"source must be 'eth_ucy' or 'synthetic', got {source!r}")
+        if source is None:
+            source = "logs" if logs else "eth_ucy"
+        if source not in ("eth_ucy", "logs", "synthetic"):
+            raise ValueError(f"data.source must be 'logs', 'eth_ucy' or 'synthetic', got {source!r}")
+        if source == "logs" and not logs:
+            raise ValueError("data.logs: source 'logs' needs at least one log (a path, a glob or {path: ...})")
+        if source != "logs" and logs:
+            raise ValueError(f"data.logs is given but data.source is {source!r}; drop one of them")
         if source == "eth_ucy" and test_scene is not None and test_scene not in TEST_SCENES:
-            raise ValueError(f"test_scene must be one of {list(TEST_SCENES)} or None, got {test_scene!r}")
+            raise ValueError(f"data.test_scene must be one of {list(TEST_SCENES)} or None, got {test_scene!r}")
+        if split not in SPLITS:
+            raise ValueError(f"data.split must be one of {list(SPLITS)}, got {split!r}")
+        if source == "logs":
+            if split == "lists" and (not train_logs or not test_logs):
+                raise ValueError("data.split 'lists' needs both data.train_logs and data.test_logs")
+            if split != "lists" and train_logs:
+                raise ValueError(f"data.train_logs is only read with split 'lists' (split is {split!r})")
+            if split == "time" and test_logs:
+                raise ValueError("data.test_logs is not read with split 'time' (the last test_fraction of every recording is held out)")
+            if split == "time" and not (0.0 < float(test_fraction) < 1.0):
+                raise ValueError(f"data.test_fraction must be in (0, 1), got {test_fraction!r}")
+        if max_gap is not None and not (math.isfinite(float(max_gap)) and float(max_gap) > 0):
+            raise ValueError(f"data.max_gap must be a positive number of seconds or null, got {max_gap!r}")
         self.save_hyperparameters()
         self.test_scene = test_scene
         self.data_root = data_root
@@ -134,15 +201,25 @@ class TrajectoryDataModule(pl.LightningDataModule):
         self.max_train_windows, self.max_eval_windows = max_train_windows, max_eval_windows
         self.eval_batch_size = int(eval_batch_size)
         self.source, self.synthetic_size, self.seed = source, int(synthetic_size), int(seed)
+        self.logs = [as_log_spec(s, where=f"data.logs[{i}]") for i, s in enumerate(logs or [])]
+        self.split = split
+        self.test_logs = list(test_logs) if test_logs else None
+        self.train_logs = list(train_logs) if train_logs else None
+        self.test_fraction = float(test_fraction)
+        self.max_gap = None if max_gap is None else float(max_gap)
         self.train: WindowSet | None = None
         self.test: WindowSet | None = None
         self.val: WindowSet | None = None
-        #: scene -> (P x 2) where every track of the scene ends (training scenes only).
+        #: group -> (P x 2) where every track of the group ends (training groups only).
         self.scene_endpoints: dict[str, torch.Tensor] = {}
+        #: per recording read: name, source file, group, split, tracks, windows (filled by setup).
+        self.recordings: list[dict[str, Any]] = []
+        #: windows dropped because they straddle the time cut (``split="time"``).
+        self.dropped_at_cut = 0
 
-    # ------------------------------------------------------------------ loading
+    # ------------------------------------------------------------------ splits
     def split_scenes(self) -> tuple[list[str], list[str]]:
-        """``(train_scenes, test_scenes)`` of this module."""
+        """ETH/UCY preset: ``(train_scenes, test_scenes)`` of this module."""
         if self.train_scene_names is not None:
             test = [] if self.test_scene is None else [self.test_scene]
             return [s for s in self.train_scene_names if s not in test], test
@@ -150,21 +227,71 @@ class TrajectoryDataModule(pl.LightningDataModule):
             return list(SCENES), []
         return leave_one_out(self.test_scene, include_extras=self.include_extras)
 
-    def _load(self, scene: str, root: Any) -> tuple[WindowSet, torch.Tensor]:
-        recs = load_scene(scene, root)
-        wins = concat_windows([extract_windows(r, self.obs_len, self.horizon, self.dt) for r in recs])
-        by_name = {r.name: r for r in recs}
+    def _specs(self) -> tuple[list[LogSpec], list[str] | None, list[str] | None]:
+        """The log specs and the (train, test) patterns; ``None`` train = every other recording."""
+        if self.source == "logs":
+            return self.logs, self.train_logs, self.test_logs
+        try:
+            root = data_root(self.data_root)
+        except FileNotFoundError as e:
+            raise FileNotFoundError(f"{e} (or pass data_root=...; the {DATA_ROOT_ENV} folder must hold eth_ucy/)") from None
+        train, test = self.split_scenes()
+        return eth_ucy_logs(train + [s for s in test if s not in train], root), train, test or None
+
+    @staticmethod
+    def _matches(name: str, patterns: list[str]) -> bool:
+        group = recording_group(name)
+        return any(fnmatch.fnmatchcase(name, p) or fnmatch.fnmatchcase(group, p) for p in patterns)
+
+    def _assign(self, names: list[str], train_pat: list[str] | None, test_pat: list[str] | None) -> dict[str, str]:
+        """recording name -> ``"train" | "test" | "unused"``; a pattern matching nothing is an error."""
+        for what, pats in (("test_logs", test_pat), ("train_logs", train_pat)):
+            for p in pats or []:
+                if not any(self._matches(n, [p]) for n in names):
+                    groups = sorted({recording_group(n) for n in names})
+                    raise ValueError(f"data.{what}: {p!r} matches no recording; recordings: {names}, groups: {groups}")
+        out = {}
+        for n in names:
+            is_test = bool(test_pat) and self._matches(n, test_pat or [])
+            is_train = self._matches(n, train_pat) if train_pat is not None else not is_test
+            if is_test and is_train:
+                raise ValueError(f"data: recording {n!r} is in both the training and the test patterns")
+            out[n] = "test" if is_test else "train" if is_train else "unused"
+        return out
+
+    # ------------------------------------------------------------------ loading
+    def _windows(self, rec: Recording, spec_resampled: bool) -> TrajectoryWindows:
+        L = self.obs_len + self.horizon
+        where = rec.source or rec.name
+        wins = extract_windows(rec, self.obs_len, self.horizon, self.dt)
+        if len(wins) == 0:
+            st = wins.stats
+            if not spec_resampled and st.irregular_steps > 0:
+                steps = [float(d) for tr in rec.tracks.values() for d in (tr.t[1:] - tr.t[:-1])]
+                step = sorted(steps)[len(steps) // 2] if steps else float("nan")
+                raise ValueError(
+                    f"{where}: samples are {step:.3g} s apart but dt is {self.dt:g} s and resample is off, so no "
+                    "window fits; set resample: true on this log (or dt to its step)"
+                )
+            if st.tracks_too_short == st.tracks:
+                warn_short(rec, (L - 1) * self.dt, where=where)
+                return wins
+            warnings.warn(
+                f"{where}: no {L}-point windows at dt={self.dt:g} s ({st.tracks} tracks, {st.tracks_too_short} shorter "
+                f"than one window, {st.gaps} gaps)",
+                RecordingWarning,
+                stacklevel=3,
+            )
+        return wins
+
+    @staticmethod
+    def _window_set(wins: TrajectoryWindows, recs: dict[str, Recording], group: int, groups: list[str]) -> WindowSet:
         ends = torch.tensor(
-            [by_name[rec].tracks[a].xy[-1].tolist() for a, rec in zip(wins.agent_ids, wins.recordings)],
-            dtype=torch.float64,
+            [recs[r].tracks[a].xy[-1].tolist() for a, r in zip(wins.agent_ids, wins.recordings)], dtype=torch.float64
         ).reshape(-1, 2)
-        endpoints = torch.tensor(
-            [tr.xy[-1].tolist() for r in recs for tr in r.tracks.values()], dtype=torch.float64
-        ).reshape(-1, 2)
-        ws = WindowSet(
-            wins.obs.to(torch.float64), wins.fut.to(torch.float64), ends, torch.zeros(len(wins), dtype=torch.long), [scene]
+        return WindowSet(
+            wins.obs.to(torch.float64), wins.fut.to(torch.float64), ends, torch.full((len(wins),), group, dtype=torch.long), groups
         )
-        return ws, endpoints
 
     @staticmethod
     def _cat(parts: list[WindowSet]) -> WindowSet:
@@ -185,7 +312,7 @@ class TrajectoryDataModule(pl.LightningDataModule):
         return ws.subset(idx)
 
     def setup(self, stage: str | None = None) -> None:
-        """Read the scenes (once) and build the splits."""
+        """Read the recordings (once) and build the splits."""
         if self.train is not None:
             return
         if self.source == "synthetic":
@@ -200,25 +327,89 @@ class TrajectoryDataModule(pl.LightningDataModule):
             self.test = self._thin(self.test, self.max_eval_windows)
             self.val = self.test
             return
-        try:
-            root = data_root(self.data_root)
-        except FileNotFoundError as e:
-            raise FileNotFoundError(
-                f"{e} (or pass data_root=...; the {DATA_ROOT_ENV} folder must hold eth_ucy/)"
-            ) from None
-        train_scenes, test_scenes = self.split_scenes()
-        parts = []
-        for s in train_scenes:
-            ws, endpoints = self._load(s, root)
-            parts.append(ws)
-            self.scene_endpoints[s] = endpoints
-        self.train = self._thin(self._cat(parts), self.max_train_windows)
-        if test_scenes:
-            self.test = self._thin(self._cat([self._load(s, root)[0] for s in test_scenes]), self.max_eval_windows)
+        specs, train_pat, test_pat = self._specs()
+        loaded = load_logs(specs, self.dt, max_gap=self.max_gap)
+        recs = {rec.name: rec for rec, _ in loaded}
+        spec_of = self._spec_flags(specs, loaded)  # resampled or not, per recording (a glob gives several)
+        time_split = self.source == "logs" and self.split == "time"
+        role = {n: "train" for n in recs} if time_split else self._assign(list(recs), train_pat, test_pat)
+        # groups in order: training groups in pattern order for the preset, else first appearance
+        groups: list[str] = []
+        for n in recs:
+            g = recording_group(n)
+            if g not in groups:
+                groups.append(g)
+        if self.source == "eth_ucy" and train_pat is not None:
+            groups = [g for g in train_pat if g in groups] + [g for g in groups if g not in train_pat]
+        train_parts: dict[str, list[TrajectoryWindows]] = {}
+        test_parts: dict[str, list[TrajectoryWindows]] = {}
+        self.recordings, self.dropped_at_cut = [], 0
+        for (rec, summary), resample in zip(loaded, spec_of):
+            wins = self._windows(rec, resample)
+            g = recording_group(rec.name)
+            entry = {"name": rec.name, "file": rec.source, "group": g, "tracks": len(rec.tracks), "windows": len(wins),
+                     "resampled": resample, "gaps_split": summary.gaps_split}
+            if time_split:
+                tr_w, te_w, dropped = self._time_cut(rec, wins)
+                self.dropped_at_cut += dropped
+                train_parts.setdefault(g, []).append(tr_w)
+                test_parts.setdefault(g, []).append(te_w)
+                entry.update(split="time", train_windows=len(tr_w), test_windows=len(te_w), dropped_at_cut=dropped)
+            else:
+                entry["split"] = role[rec.name]
+                if role[rec.name] == "train":
+                    train_parts.setdefault(g, []).append(wins)
+                elif role[rec.name] == "test":
+                    test_parts.setdefault(g, []).append(wins)
+            self.recordings.append(entry)
+        train_sets = []
+        for g in groups:
+            if g in train_parts:
+                ws = concat_windows(train_parts[g])
+                train_sets.append(self._window_set(ws, recs, 0, [g]))
+                self.scene_endpoints[g] = torch.tensor(
+                    [tr.xy[-1].tolist() for r in recs.values() if recording_group(r.name) == g and
+                     (time_split or role[r.name] == "train") for tr in r.tracks.values()],
+                    dtype=torch.float64,
+                ).reshape(-1, 2)
+        test_sets = [self._window_set(concat_windows(test_parts[g]), recs, 0, [g]) for g in groups if g in test_parts]
+        if not train_sets or sum(len(w) for w in train_sets) == 0:
+            raise ValueError(f"data: no training windows of {self.obs_len + self.horizon} points at dt={self.dt:g} s; {self._report()}")
+        self.train = self._thin(self._cat(train_sets), self.max_train_windows)
+        if test_sets:
+            test = self._cat(test_sets)
+            if len(test) == 0:
+                raise ValueError(f"data: the test split has no windows; {self._report()}")
+            self.test = self._thin(test, self.max_eval_windows)
             self.val = self.test
         else:
             self.test = None
             self.val = self._thin(self.train.subset(slice(None, None, 20)), self.max_eval_windows)
+
+    @staticmethod
+    def _spec_flags(specs: list[LogSpec], loaded: list[tuple[Recording, Any]]) -> list[bool]:
+        from ..data.logs import expand_paths
+
+        flags = [s.resample for s in specs for _ in expand_paths(s)]
+        assert len(flags) == len(loaded)
+        return flags
+
+    def _time_cut(self, rec: Recording, wins: TrajectoryWindows) -> tuple[TrajectoryWindows, TrajectoryWindows, int]:
+        """Windows that end before the cut (train), start after it (test), and how many straddle it."""
+        t_min = min(float(tr.t[0]) for tr in rec.tracks.values())
+        t_max = max(float(tr.t[-1]) for tr in rec.tracks.values())
+        cut = t_min + (1.0 - self.test_fraction) * (t_max - t_min)
+        start = wins.t0 - (self.obs_len - 1) * self.dt
+        end = wins.t0 + self.horizon * self.dt
+        eps = 1e-9
+        tr_idx = torch.nonzero(end <= cut + eps).flatten()
+        te_idx = torch.nonzero(start >= cut - eps).flatten()
+        return wins[tr_idx], wins[te_idx], len(wins) - len(tr_idx) - len(te_idx)
+
+    def _report(self) -> str:
+        return "; ".join(
+            f"{r['file'] or r['name']}: {r['tracks']} tracks, {r['windows']} windows ({r['split']})" for r in self.recordings
+        ) or "no recording read"
 
     # ------------------------------------------------------------------ convenience views
     @property
@@ -272,9 +463,15 @@ class TrajectoryDataModule(pl.LightningDataModule):
         return self.test_dataloader()
 
     def describe(self) -> dict[str, Any]:
-        """Plain-value summary (scenes, window counts) for checkpoint metadata."""
-        tr, te = self.split_scenes() if self.source == "eth_ucy" else (["synthetic"], ["synthetic_test"])
-        return {
+        """Plain-value summary (what was read, the split, window counts) for checkpoint metadata."""
+        if self.source == "logs":
+            tr = sorted({r["group"] for r in self.recordings if r["split"] in ("train", "time")})
+            te = sorted({r["group"] for r in self.recordings if r["split"] in ("test", "time")})
+        elif self.source == "eth_ucy":
+            tr, te = self.split_scenes()
+        else:
+            tr, te = ["synthetic"], ["synthetic_test"]
+        out: dict[str, Any] = {
             "source": self.source,
             "train_scenes": tr,
             "test_scenes": te,
@@ -284,4 +481,14 @@ class TrajectoryDataModule(pl.LightningDataModule):
             "horizon": self.horizon,
             "dt": self.dt,
         }
-
+        if self.source == "logs":
+            out.update(
+                split=self.split,
+                test_logs=self.test_logs,
+                train_logs=self.train_logs,
+                test_fraction=self.test_fraction if self.split == "time" else None,
+                max_gap=self.max_gap,
+                dropped_at_cut=self.dropped_at_cut,
+                recordings=[dict(r) for r in self.recordings],
+            )
+        return out
