@@ -10,7 +10,6 @@ velocity and a Kalman filter).
 
 from __future__ import annotations
 
-import os
 import shlex
 import sys
 from pathlib import Path
@@ -19,6 +18,7 @@ from typing import Any
 import lightning.pytorch as pl
 from lightning.pytorch.utilities.rank_zero import rank_zero_info
 
+from ..io import atomic_write
 from ..models.human_checkpoint import (
     FORMAT,
     VERSION,
@@ -104,11 +104,4 @@ class ExportHumanModel(pl.Callback):
             heldout = f"the {len(test):,} held-out windows ({', '.join(dm.describe().get('test_scenes', []))})"
         command = " ".join(["gsc-train", *(shlex.quote(a) for a in sys.argv[1:])]) if Path(sys.argv[0]).name.startswith("gsc-train") else None
         text = model_card(path.name, dm.describe(), metrics, heldout=heldout, model=model, command=command)
-        card = path.with_suffix(".md")
-        tmp = card.with_name(f".{card.name}.tmp{os.getpid()}")
-        try:
-            tmp.write_text(text)
-            os.replace(tmp, card)
-        finally:
-            tmp.unlink(missing_ok=True)
-        return card
+        return atomic_write(path.with_suffix(".md"), text)
