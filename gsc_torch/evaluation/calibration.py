@@ -26,6 +26,7 @@ from typing import Mapping, Sequence
 import torch
 
 from .. import GaussianMixture
+from ..linalg import LOG_2PI
 
 __all__ = [
     "NOMINAL",
@@ -68,7 +69,7 @@ def step_marginals(mixture: GaussianMixture, horizon: int) -> tuple[torch.Tensor
 def _log_density(lw: torch.Tensor, mean: torch.Tensor, var: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
     """``lw (B x K)``, ``mean/var (B x K x T x 2)``, ``x (B x S x T x 2)`` -> ``(B x S x T)`` 2-D mixture log density."""
     d = x[:, :, None] - mean[:, None]  # B S K T 2
-    lc = -0.5 * (d.pow(2) / var[:, None]).sum(-1) - 0.5 * var[:, None].log().sum(-1) - math.log(2 * math.pi)
+    lc = -0.5 * (d.pow(2) / var[:, None]).sum(-1) - 0.5 * var[:, None].log().sum(-1) - LOG_2PI  # 2-D: (D / 2) log 2 pi
     return torch.logsumexp(lc + lw[:, None, :, None], dim=2)
 
 
