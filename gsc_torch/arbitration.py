@@ -15,10 +15,10 @@ import torch.utils._pytree as pytree
 from torch import nn
 
 from .errors import IncompatibleMixturesError
-from .linalg import logsumexp
+from .linalg import exp_shifted, logsumexp
 from .mixture import GaussianMixture
-from .modes import _mode_search
-from .product import Coefficient, _blend, _pairwise
+from .modes import _cols_params, _cols_search, _mode_search
+from .product import Coefficient, _align, _blend, _blend_entries, _cols, _pairwise, _pairwise_cols, _take_cols
 
 __all__ = ["Arbiter", "ArbitrationResult", "GSCArbiter", "chi2_survival", "resolve_hold"]
 
@@ -196,6 +196,11 @@ class GSCArbiter(Arbiter):
     def _forward(
         self, human: GaussianMixture, robot: GaussianMixture, hold: torch.Tensor | None
     ) -> ArbitrationResult:
+        human, robot = _align(human, robot)
+        if human.event_size == 2 * human.num_blocks:
+            out = self._forward_2x2(human, robot, hold)
+            if out is not None:
+                return out
         pw = _pairwise(human, robot, self.coefficient)
         human, robot = pw.human, pw.robot
         Kh, Kr = pw.log_coefficient.shape[-2:]
@@ -245,6 +250,103 @@ class GSCArbiter(Arbiter):
             joint = GaussianMixture._raw(top, loc, cov, local._tril)
         command = torch.where(stop.unsqueeze(-1), resolve_hold(hold, command), command)
         return ArbitrationResult(command, joint, stop, pruned, pairs, log_evidence, agreement)
+
+    def _forward_2x2(
+        self, human: GaussianMixture, robot: GaussianMixture, hold: torch.Tensor | None
+    ) -> ArbitrationResult | None:
+        """:meth:`_forward` for 2 x 2 blocks (``D = 2`` and the like), entrywise with the batch last
+        (see :func:`gsc_torch.product._cols`); ``None`` where some pair's ``S`` is not numerically
+        PD (eagerly), so the general path jitters and diagnoses it."""
+        batch = human.batch_shape
+        P = batch.numel()
+        Kh, Kr, C = human.num_components, robot.num_components, human.num_blocks
+        K = Kh * Kr
+        hf, lwh = _cols(human, P)  # 6 Kh C P, Kh P
+        rf, lwr = _cols(robot, P)
+        terms = _pairwise_cols(hf, rf, lwh, lwr, self.coefficient)
+        if terms is None:
+            return None
+        log_coef, log_norm, maha = terms  # K P
+        active_h = torch.isfinite(lwh).sum(0)
+        active_r = torch.isfinite(lwr).sum(0)
+        if self.k is None:
+            k = min(Kh, Kr)
+            n_keep = torch.minimum(active_h, active_r)
+        else:
+            k = min(self.k, K)
+            n_keep = torch.clamp(active_h * active_r, max=k)
+        top, idx = torch.topk(log_coef, k, dim=0)  # k P
+        used = torch.arange(k, device=idx.device).unsqueeze(-1) < n_keep
+        top = top.masked_fill(~used, float("-inf"))
+        ih, ir = idx // Kr, idx % Kr
+
+        # the kept pairs only: their entries gathered, factor and blend recomputed entrywise
+        hk, rk = _take_cols(hf, ih), _take_cols(rf, ir)
+        hs = (hk[0], 0.5 * (hk[1] + hk[2]), hk[3], hk[4], hk[5])
+        rs = (rk[0], 0.5 * (rk[1] + rk[2]), rk[3], rk[4], rk[5])
+        shift, cov, mu_r = (torch.stack(t) for t in _blend_entries(hs, rs))  # 2 k C P, 3 k C P, 2 k C P
+
+        lse = _lse0(log_coef)
+        log_evidence = lse if self.coefficient == "normalized" else _lse0(log_norm)
+        pruned = (-torch.expm1(_lse0(top) - lse)).clamp_min(0.0) + 0.0
+        maha = maha.detach().masked_fill(log_coef == float("-inf"), float("inf"))
+        agreement = chi2_survival(maha.amin(0), 2 * C)
+        stop = agreement < self.agreement_level
+
+        loc = mu_r + shift  # 2 k C P
+        if self.argmax == "coefficient":
+            command = loc[:, 0]  # 2 C P
+        else:
+            # the mode search runs relative to the top pair's robot mean: exact in float32 anywhere
+            origin = mu_r[:, :1]  # 2 1 C P
+            m = (mu_r - origin) + shift
+            lw = _log_softmax0(top)
+            S = k  # starts: every kept mean; points as columns (start-major), params repeated
+            rep = lambda t: t.repeat(*([1] * (t.dim() - 1)), S)  # noqa: E731
+            params = _cols_params(rep(lw), rep(m[0]), rep(m[1]), rep(cov[0]), rep(cov[1]), rep(cov[2]))
+            x1, x2 = (t.transpose(0, 1).reshape(C, S * P) for t in m.unbind(0))  # column s P + p: start s of p
+            x1, x2, log_prob, _ = _cols_search(x1, x2, params, max_iter=self.max_iter, tol=_tol(self.tol, top.dtype))
+            log_prob = log_prob.reshape(S, P).masked_fill(~used, float("-inf"))
+            best = _argmax0(log_prob)  # P
+            pick = lambda t: t.reshape(C, S, P).gather(1, best.expand(C, 1, P)).squeeze(1)  # noqa: E731
+            command = torch.stack([pick(x1), pick(x2)]) + origin[:, 0]  # 2 C P
+        command = command.permute(2, 1, 0).reshape(*batch, 2 * C)
+        command = torch.where(stop.reshape(*batch, 1), resolve_hold(hold, command), command)
+        joint = GaussianMixture._raw(
+            top.t().reshape(*batch, k),
+            loc.permute(3, 1, 2, 0).reshape(*batch, k, 2 * C),
+            torch.stack([cov[0], cov[1], cov[1], cov[2]]).permute(3, 1, 2, 0).reshape(*batch, k, C, 2, 2),
+            None,
+        )
+        pairs = torch.stack([ih, ir], -1).masked_fill(~used.unsqueeze(-1), -1).transpose(0, 1).reshape(*batch, k, 2)
+        return ArbitrationResult(
+            command, joint, stop.reshape(batch), pruned.reshape(batch), pairs,
+            log_evidence.reshape(batch), agreement.reshape(batch),
+        )
+
+
+def _tol(tol: float | None, dtype: torch.dtype) -> float:
+    return (1e-9 if dtype == torch.float64 else 1e-5) if tol is None else tol
+
+
+def _lse0(x: torch.Tensor) -> torch.Tensor:
+    """``logsumexp`` over dim 0 (at least one finite entry per column)."""
+    m = x.amax(0)
+    return exp_shifted(x - m).sum(0).log() + m
+
+
+def _log_softmax0(x: torch.Tensor) -> torch.Tensor:
+    return x - _lse0(x)
+
+
+def _argmax0(x: torch.Tensor) -> torch.Tensor:
+    """``x.argmax(0, keepdim=True)`` for a few rows ``(S x P)`` (the first maximum), row by row
+    (ATen's reduction over the leading dimension is slow on CPU)."""
+    best, arg = x[0], torch.zeros_like(x[0], dtype=torch.int64)
+    for s in range(1, x.shape[0]):
+        better = x[s] > best
+        best, arg = torch.where(better, x[s], best), arg.masked_fill(better, s)
+    return arg.unsqueeze(0)
 
 
 def _broadcast_batch(human: GaussianMixture, robot: GaussianMixture) -> torch.Size:

@@ -163,6 +163,29 @@ def block_half_log_det(scale_tril: torch.Tensor) -> torch.Tensor:
     return scale_tril.diagonal(dim1=-2, dim2=-1).log().sum((-1, -2))
 
 
+_EXP_FLOOR_ARG = {torch.float64: -700.0, torch.float32: -80.0}
+_EXP_FLOOR: dict[torch.dtype, float] = {}
+
+
+def exp_shifted(d: torch.Tensor) -> torch.Tensor:
+    """``exp(d)`` for ``d <= 0`` (``-inf`` allowed), the terms below ``e^-80`` (float32) or
+    ``e^-700`` (float64) set to exactly zero.
+
+    What softmax and logsumexp need after subtracting the maximum. On CPU, ATen's vectorised
+    ``exp`` leaves its fast path for arguments whose result underflows (or ``-inf``): 20-100x
+    slower, which is most entries of a mixture's far components. The argument is clamped at the
+    floor and the floor's own value (from the same kernel) subtracted, so clamped terms are 0 and
+    the others change by less than the floor. Traced programs keep the plain ``exp``.
+    """
+    lo = _EXP_FLOOR_ARG.get(d.dtype)
+    if lo is None or _is_tracing():
+        return d.exp()
+    floor = _EXP_FLOOR.get(d.dtype)
+    if floor is None:  # e^lo as the vectorised kernel computes it (a lane of a 64-vector)
+        floor = _EXP_FLOOR[d.dtype] = float(torch.full((64,), lo, dtype=d.dtype).exp()[0])
+    return d.clamp_min(lo).exp() - floor
+
+
 def _small_rows(x: torch.Tensor) -> bool:
     """Whether ATen's ``log_softmax`` is the fast choice: few rows, or long ones (on CPU its
     kernel is several times slower than a few elementwise ops for many short rows)."""
@@ -176,7 +199,7 @@ def logsumexp(x: torch.Tensor) -> torch.Tensor:
     m = x.amax(-1)
     if _small_rows(x):
         return m - torch.log_softmax(x, -1).amax(-1)  # max_i (x_i - lse) = m - lse
-    return (x - m.unsqueeze(-1)).exp().sum(-1).log() + m
+    return exp_shifted(x - m.unsqueeze(-1)).sum(-1).log() + m
 
 
 def log_softmax(x: torch.Tensor) -> torch.Tensor:
@@ -184,7 +207,7 @@ def log_softmax(x: torch.Tensor) -> torch.Tensor:
     if _small_rows(x):
         return torch.log_softmax(x, -1)
     m = x.amax(-1, keepdim=True)
-    return x - ((x - m).exp().sum(-1, keepdim=True).log() + m)
+    return x - (exp_shifted(x - m).sum(-1, keepdim=True).log() + m)
 
 
 LOG_2PI = math.log(2.0 * math.pi)

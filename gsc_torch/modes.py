@@ -25,7 +25,7 @@ from typing import Callable, NamedTuple
 
 import torch
 
-from .linalg import LOG_2PI, _is_tracing, block_half_log_det, cholesky_solve, logsumexp
+from .linalg import LOG_2PI, _is_tracing, block_half_log_det, cholesky_solve, exp_shifted, logsumexp
 from .mixture import GaussianMixture
 
 __all__ = ["ModeSearchResult", "find_modes"]
@@ -61,7 +61,7 @@ def local_origin(logits: torch.Tensor, loc: torch.Tensor) -> torch.Tensor:
 def _softmax(lp: torch.Tensor) -> torch.Tensor:
     """``softmax`` over the last dimension, written out (5x faster than ``torch.softmax`` on CPU
     for the few components of a joint; at least one entry per row is finite)."""
-    e = (lp - lp.amax(-1, keepdim=True)).exp()
+    e = exp_shifted(lp - lp.amax(-1, keepdim=True))
     return e / e.sum(-1, keepdim=True)
 
 
@@ -286,3 +286,162 @@ def _active_set(x: torch.Tensor, p: _Params, max_iter: int, tol: float) -> tuple
             active = torch.ones(keep.numel(), dtype=torch.bool, device=x.device)
     flat = flat.index_copy(0, work, xw)
     return flat.reshape(*batch, S, C, n), counts.reshape(*batch, S), it
+
+
+# ------------------------------------------------------------------------------------------------
+# 2 x 2 blocks, structure of arrays with the points as columns (the batch last, contiguous): every
+# elementwise operation runs over whole rows of points, every reduction over components or blocks
+# is a sum of rows. Used by the arbiter for D = 2 problems (and any 2 x 2 block structure).
+_NEWTON_AFTER = 5  # mean-shift iterations before the stragglers switch to safeguarded Newton
+
+
+class _Cols(NamedTuple):
+    """A mixture's step parameters for points as columns: ``lw (k x N)`` log weights minus half
+    log-determinants, means ``m1, m2`` and precisions ``p11, p12, p22``, each ``(k x C x N)``."""
+
+    lw: torch.Tensor
+    m1: torch.Tensor
+    m2: torch.Tensor
+    p11: torch.Tensor
+    p12: torch.Tensor
+    p22: torch.Tensor
+
+
+def _sum_c(t: torch.Tensor) -> torch.Tensor:
+    """Sum over the block dimension ``C`` of ``(k x C x N)`` (a view for one block)."""
+    return t.squeeze(1) if t.shape[1] == 1 else t.sum(1)
+
+
+def _cols_params(lw: torch.Tensor, m1: torch.Tensor, m2: torch.Tensor, c11: torch.Tensor, c12: torch.Tensor, c22: torch.Tensor) -> _Cols:
+    """``lw (k x N)`` normalised log weights, means and covariance entries ``(k x C x N)``:
+    closed-form 2 x 2 inverses and determinants (no factor)."""
+    det = c11 * c22 - c12 * c12
+    return _Cols(lw - 0.5 * _sum_c(det.log()), m1, m2, c22 / det, -c12 / det, c11 / det)
+
+
+def _cols_terms(x1: torch.Tensor, x2: torch.Tensor, p: _Cols) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    d1, d2 = p.m1 - x1, p.m2 - x2  # k C N
+    q1 = p.p11 * d1 + p.p12 * d2
+    q2 = p.p12 * d1 + p.p22 * d2
+    return p.lw - 0.5 * _sum_c(d1 * q1 + d2 * q2), q1, q2
+
+
+def _cols_step(x1: torch.Tensor, x2: torch.Tensor, p: _Cols) -> tuple[torch.Tensor, torch.Tensor]:
+    """One mean-shift increment ``A^{-1} Σ_k r_k Σ_k^{-1}(μ_k - x)`` for points ``x1, x2 (C x N)``
+    (the responsibilities unnormalised: the increment does not depend on their scale)."""
+    lp, q1, q2 = _cols_terms(x1, x2, p)
+    e = exp_shifted(lp - lp.amax(0)).unsqueeze(1)  # k 1 N
+    a11, a12, a22 = (e * p.p11).sum(0), (e * p.p12).sum(0), (e * p.p22).sum(0)  # C N
+    g1, g2 = (e * q1).sum(0), (e * q2).sum(0)
+    det = a11 * a22 - a12 * a12
+    return (a22 * g1 - a12 * g2) / det, (a11 * g2 - a12 * g1) / det
+
+
+def _cols_newton_step(x1: torch.Tensor, x2: torch.Tensor, p: _Cols) -> tuple[torch.Tensor, torch.Tensor]:
+    """For one 2 x 2 block (``C = 1``): the Newton increment on ``log p`` where the Hessian is
+    negative definite and the step climbs, else the mean-shift increment (quadratic convergence
+    for the points that mean-shift approaches slowly, e.g. where two components merge).
+
+    With normalised responsibilities ``r``, ``g = Σ r_k q_k`` (``q_k = Σ_k^{-1}(μ_k - x)``) and
+    ``A = Σ r_k Σ_k^{-1}``: ``-∇² log p = A + g g^T - Σ r_k q_k q_k^T``.
+    """
+    lp, q1, q2 = _cols_terms(x1, x2, p)
+    m = lp.amax(0)
+    e = exp_shifted(lp - m)
+    tot = e.sum(0)
+    r = (e / tot).unsqueeze(1)  # k 1 N
+    a11, a12, a22 = (r * p.p11).sum(0), (r * p.p12).sum(0), (r * p.p22).sum(0)
+    rq1, rq2 = r * q1, r * q2
+    g1, g2 = rq1.sum(0), rq2.sum(0)
+    det = a11 * a22 - a12 * a12
+    s1, s2 = (a22 * g1 - a12 * g2) / det, (a11 * g2 - a12 * g1) / det
+    h11 = a11 + g1 * g1 - (rq1 * q1).sum(0)
+    h12 = a12 + g1 * g2 - (rq1 * q2).sum(0)
+    h22 = a22 + g2 * g2 - (rq2 * q2).sum(0)
+    hdet = h11 * h22 - h12 * h12
+    n1, n2 = (h22 * g1 - h12 * g2) / hdet, (h11 * g2 - h12 * g1) / hdet
+    lp_new, _, _ = _cols_terms(x1 + n1, x2 + n2, p)
+    climbs = (lp_new - m).exp().sum(0) >= tot  # log p(x + n) >= log p(x)
+    newton = ((h11 > 0) & (hdet > 0)).squeeze(0) & climbs
+    return torch.where(newton, n1, s1), torch.where(newton, n2, s2)
+
+
+def _cols_log_prob(x1: torch.Tensor, x2: torch.Tensor, p: _Cols) -> torch.Tensor:
+    lp, _, _ = _cols_terms(x1, x2, p)
+    m = lp.amax(0)
+    return exp_shifted(lp - m).sum(0).log() + m - x1.shape[0] * LOG_2PI
+
+
+def _cols_moving(n1: torch.Tensor, n2: torch.Tensor, s1: torch.Tensor, s2: torch.Tensor, tol: float) -> torch.Tensor:
+    """``(N)`` bool: moved by more than ``tol * (1 + |x|)`` (max norms), as :func:`_moving`."""
+    step = torch.maximum(s1.abs(), s2.abs()).amax(0)
+    return step > tol * (1.0 + torch.maximum(n1.abs(), n2.abs()).amax(0))
+
+
+def _cols_search(
+    x1: torch.Tensor, x2: torch.Tensor, p: _Cols, *, max_iter: int, tol: float, masked: bool | None = None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Mean-shift of the points ``x1, x2 (C x N)`` (each column its own mixture, ``p``):
+    the modes reached, the log density there ``(N)`` and the iterations of each point ``(N)``.
+    The same iteration and stopping rule as :func:`_mode_search`."""
+    N = x1.shape[-1]
+    traced = _is_tracing()
+    if masked is None:
+        masked = traced or N <= 8
+    active = torch.ones(N, dtype=torch.bool, device=x1.device)
+    counts = torch.zeros(N, dtype=torch.int64, device=x1.device)
+    if traced:
+        from torch._higher_order_ops import while_loop
+
+        p = _Cols(*(t.clone() for t in p))  # fresh buffers (see _masked_while)
+
+        def cond(i: torch.Tensor, x1: torch.Tensor, x2: torch.Tensor, active: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
+            return (i < max_iter) & active.any()
+
+        def body(
+            i: torch.Tensor, x1: torch.Tensor, x2: torch.Tensor, active: torch.Tensor, counts: torch.Tensor
+        ) -> tuple[torch.Tensor, ...]:
+            s1, s2 = _cols_step(x1, x2, p)
+            n1, n2 = x1 + s1, x2 + s2
+            moved = _cols_moving(n1, n2, s1, s2, tol)
+            return i + 1, torch.where(active, n1, x1), torch.where(active, n2, x2), active & moved, counts + active
+
+        i0 = torch.zeros((), dtype=torch.int64, device=x1.device)
+        fresh = lambda t: t.clone(memory_format=torch.contiguous_format)  # noqa: E731  (strides as the body's)
+        _, x1, x2, _, counts = while_loop(cond, body, (i0, fresh(x1), fresh(x2), active, counts))
+        return x1, x2, _cols_log_prob(x1, x2, p), counts
+    if masked:
+        for _ in range(max_iter):
+            s1, s2 = _cols_step(x1, x2, p)
+            n1, n2 = x1 + s1, x2 + s2
+            counts = counts + active
+            moved = _cols_moving(n1, n2, s1, s2, tol)
+            x1, x2 = torch.where(active, n1, x1), torch.where(active, n2, x2)
+            active = active & moved
+            if not bool(active.any()):
+                break
+        return x1, x2, _cols_log_prob(x1, x2, p), counts
+    # active set (see _active_set): frozen by a mask, compacted when at most half still moves
+    out1, out2 = x1, x2
+    work = torch.arange(N, device=x1.device)
+    pw, w1, w2 = p, x1, x2
+    newton = x1.shape[0] == 1
+    for it in range(1, max_iter + 1):
+        # the points still moving after a few iterations are the slow ones: Newton where it climbs
+        s1, s2 = (_cols_newton_step if newton and it > _NEWTON_AFTER else _cols_step)(w1, w2, pw)
+        n1, n2 = w1 + s1, w2 + s2
+        counts = counts.index_add(0, work, active.long())
+        moved = _cols_moving(n1, n2, s1, s2, tol)
+        w1, w2 = torch.where(active, n1, w1), torch.where(active, n2, w2)
+        active = active & moved
+        n_active = int(active.sum())
+        if n_active == 0:
+            break
+        if 2 * n_active <= active.numel():
+            out1, out2 = out1.index_copy(-1, work, w1), out2.index_copy(-1, work, w2)
+            keep = active.nonzero().squeeze(-1)
+            work, w1, w2 = work[keep], w1[:, keep], w2[:, keep]
+            pw = _Cols(*(t[..., keep] for t in pw))
+            active = torch.ones(keep.numel(), dtype=torch.bool, device=x1.device)
+    out1, out2 = out1.index_copy(-1, work, w1), out2.index_copy(-1, work, w2)
+    return out1, out2, _cols_log_prob(out1, out2, p), counts

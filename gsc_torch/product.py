@@ -32,7 +32,7 @@ origin (the blended means carry the input's own rounding, nothing more).
 
 from __future__ import annotations
 
-from typing import Literal, NamedTuple
+from typing import Literal, NamedTuple, Sequence
 
 import torch
 
@@ -185,13 +185,21 @@ def _take(t: torch.Tensor, index: torch.Tensor, event_dims: int) -> torch.Tensor
 def _blend_soa(
     hs: torch.Tensor, rs: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """:func:`_blend` for 2 x 2 blocks, entrywise from the pairs' entries ``hs, rs (5 x ... x C)``.
+    """:func:`_blend` for 2 x 2 blocks, entrywise from the pairs' entries ``hs, rs (5 x ... x C)``."""
+    (s1, s2), (c11, c12, c22), (rx, ry) = _blend_entries(hs, rs)
+    cov = torch.stack([c11, c12, c12, c22], -1).unflatten(-1, (2, 2))
+    return torch.stack([s1, s2], -1), cov, torch.stack([rx, ry], -1)
+
+
+def _blend_entries(hs: Sequence[torch.Tensor], rs: Sequence[torch.Tensor]) -> tuple[tuple[torch.Tensor, ...], ...]:
+    """The blend of 2 x 2 blocks from the pairs' entries ``hs, rs (5 x ...)`` (``a, b, c, x, y``):
+    the shift ``Σ_r S^{-1} Δ`` as ``(s1, s2)``, the covariance ``Σ_h S^{-1} Σ_r`` (symmetrised) as
+    ``(c11, c12, c22)`` and the robot mean ``(x, y)``.
 
     The factor and whitened residual are recomputed exactly as in :func:`_pairwise` (the same
-    operations on the same entries); then ``S^{-1} Δ = L^{-T} z``, the shift ``Σ_r S^{-1} Δ`` and
-    ``Σ_h S^{-1} Σ_r`` (symmetrised) in closed form.
+    operations on the same entries); then ``S^{-1} Δ = L^{-T} z`` and the products in closed form.
     """
-    h, r = hs.unbind(0), rs.unbind(0)
+    h, r = tuple(hs), tuple(rs)  # a tensor unbinds into its fields
     parts = _factor_soa(h, r, False)
     assert parts is not None
     l11, l21, l22, z1, z2 = parts
@@ -199,7 +207,6 @@ def _blend_soa(
     ra, rb, rc, rx, ry = r
     v2 = z2 / l22  # L^{-T} z
     v1 = (z1 - l21 * v2) / l11
-    shift = torch.stack([ra * v1 + rb * v2, rb * v1 + rc * v2], -1)
     d22 = l22 * l22
 
     def solve(c1: torch.Tensor, c2: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:  # S^{-1} [c1, c2]^T
@@ -212,8 +219,7 @@ def _blend_soa(
     c11 = ha * m11 + hb * m21
     c22 = hb * m12 + hc * m22
     c12 = 0.5 * ((ha * m12 + hb * m22) + (hb * m11 + hc * m21))
-    cov = torch.stack([c11, c12, c12, c22], -1).unflatten(-1, (2, 2))
-    return shift, cov, torch.stack([rx, ry], -1)
+    return (ra * v1 + rb * v2, rb * v1 + rc * v2), (c11, c12, c22), (rx, ry)
 
 
 def _blend(
@@ -307,3 +313,48 @@ def delta_product(
         cov.reshape(*batch, K, *cov.shape[-3:]),
         None,
     )
+
+
+# ------------------------------------------------------------------------------------------------
+# 2 x 2 blocks with the batch last: every field is a contiguous ``(... x P)`` row block, so the
+# pairwise broadcasts run over whole rows (about 10x faster on CPU than broadcasting the few
+# components of a batch-first layout).
+def _cols(m: GaussianMixture, P: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(6 x K x C x P)`` the entries ``a, b1, b2, c`` of each 2 x 2 covariance block and its mean
+    ``x, y``, and ``(K x P)`` the normalised log weights, for the flat batch ``P``."""
+    K, C = m.num_components, m.num_blocks
+    cov = m.block_covariance.reshape(P, K, C, 4).permute(3, 1, 2, 0)
+    loc = m.loc.reshape(P, K, C, 2).permute(3, 1, 2, 0)
+    return torch.cat([cov, loc]), m.log_weights.reshape(P, K).t()
+
+
+def _pairwise_cols(
+    hf: torch.Tensor, rf: torch.Tensor, lwh: torch.Tensor, lwr: torch.Tensor, coefficient: Coefficient
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None:
+    """Every pair's ``log_coefficient, log_normalized, mahalanobis``, each ``(K_h K_r x P)``
+    (human-major), from :func:`_cols` fields; ``None`` where (eagerly) some ``S`` is not PD."""
+    Kh, C, P = hf.shape[1:]
+    Kr = rf.shape[1]
+    h = (hf[0], 0.5 * (hf[1] + hf[2]), hf[3], hf[4], hf[5])
+    r = (rf[0], 0.5 * (rf[1] + rf[2]), rf[3], rf[4], rf[5])
+    parts = _factor_soa(tuple(t.unsqueeze(1) for t in h), tuple(t.unsqueeze(0) for t in r), not _is_tracing())
+    if parts is None:
+        return None
+    l11, _, l22, z1, z2 = parts  # Kh Kr C P
+    sum_c = (lambda t: t.squeeze(2)) if C == 1 else (lambda t: t.sum(2))  # noqa: E731
+    maha = sum_c(z1 * z1 + z2 * z2)
+    log_w = lwh.unsqueeze(1) + lwr.unsqueeze(0)
+    log_pz = -0.5 * maha
+    log_norm = log_w + (log_pz - (sum_c((l11 * l22).log()) + C * LOG_2PI))
+    log_coef = log_norm if coefficient == "normalized" else log_w + log_pz
+    K = Kh * Kr
+    return log_coef.reshape(K, P), log_norm.reshape(K, P), maha.reshape(K, P)
+
+
+def _take_cols(fields: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """``fields (F x K x C x P)``, ``index (k x P)`` -> ``(F x k x C x P)``: component ``index[t, p]``
+    of column ``p``, as one ``index_select`` of flat positions (an expanded-index gather is ~3x slower)."""
+    F, K, C, P = fields.shape
+    base = torch.arange(C * P, device=index.device).reshape(C, P)
+    flat = (index.unsqueeze(1) * (C * P) + base).flatten()
+    return fields.reshape(F, K * C * P).index_select(1, flat).reshape(F, index.shape[0], C, P)
