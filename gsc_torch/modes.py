@@ -165,10 +165,37 @@ def find_modes(
         tracing the loop is a ``while_loop`` (inference only).
     """
     origin = local_origin(mixture.logits, mixture.loc)
-    local = GaussianMixture._raw(mixture.logits, mixture.loc - origin.unsqueeze(-2), mixture._cov, mixture._tril)
     x0 = None if starts is None else starts - origin.unsqueeze(-2)
-    modes, log_prob, it, counts = _mode_search(local, x0, max_iter=max_iter, tol=tol)
+    if mixture.event_size == 2 * mixture.num_blocks:
+        modes, log_prob, it, counts = _mode_search_2x2(mixture, origin, x0, max_iter=max_iter, tol=tol)
+    else:
+        local = GaussianMixture._raw(mixture.logits, mixture.loc - origin.unsqueeze(-2), mixture._cov, mixture._tril)
+        modes, log_prob, it, counts = _mode_search(local, x0, max_iter=max_iter, tol=tol)
     return ModeSearchResult(modes + origin.unsqueeze(-2), log_prob, it, counts)
+
+
+def _mode_search_2x2(
+    mixture: GaussianMixture, origin: torch.Tensor, starts: torch.Tensor | None, *, max_iter: int, tol: float | None
+) -> tuple[torch.Tensor, torch.Tensor, int, torch.Tensor]:
+    """:func:`find_modes` for 2 x 2 blocks, the points as columns (:func:`_cols_search`); ``starts``
+    relative to ``origin``. The same iteration as the arbiter's mode search."""
+    batch, C, D = mixture.batch_shape, mixture.num_blocks, mixture.event_size
+    P = batch.numel()
+    cols = lambda t: t.reshape(P, *t.shape[len(batch):]).movedim(0, -1)  # noqa: E731  (... x P)
+    cov = cols(mixture.block_covariance.flatten(-2))  # K C 4 P
+    loc = cols(mixture.loc_blocks - origin.reshape(*batch, 1, C, 2))  # K C 2 P
+    x = loc if starts is None else cols(starts.reshape(*starts.shape[:-1], C, 2).expand(*batch, -1, C, 2))
+    S = x.shape[0]
+    rep = lambda t: t.repeat(*([1] * (t.dim() - 1)), S)  # noqa: E731  (column s P + p: start s of p)
+    lw = cols(mixture.log_weights)
+    b = 0.5 * (cov[:, :, 1] + cov[:, :, 2])
+    p = _cols_params(rep(lw), rep(loc[:, :, 0]), rep(loc[:, :, 1]), rep(cov[:, :, 0]), rep(b), rep(cov[:, :, 3]))
+    x1, x2 = (x[:, :, i].transpose(0, 1).reshape(C, S * P) for i in (0, 1))
+    tol = (1e-9 if mixture.dtype == torch.float64 else 1e-5) if tol is None else tol
+    x1, x2, log_prob, counts = _cols_search(x1, x2, p, max_iter=max_iter, tol=tol)
+    modes = torch.stack([x1, x2], -1).reshape(C, S, P, 2).permute(2, 1, 0, 3).reshape(*batch, S, D)
+    it = max_iter if _is_tracing() else int(counts.max()) if counts.numel() else 0
+    return modes, log_prob.reshape(S, P).t().reshape(*batch, S), it, counts.reshape(S, P).t().reshape(*batch, S)
 
 
 def _mode_search(

@@ -1,0 +1,73 @@
+"""The 2 x 2 batch-last fast paths against the general paths they replace (issue 8)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from gsc_torch import GaussianMixture, GSCArbiter, find_modes
+from gsc_torch.arbitration import _argmax0
+from gsc_torch.linalg import exp_shifted
+from gsc_torch.modes import _mode_search, local_origin
+from gsc_torch.testing import assert_close, random_mixture
+
+
+def _general(arb: GSCArbiter, human: GaussianMixture, robot: GaussianMixture, monkeypatch: pytest.MonkeyPatch):
+    with monkeypatch.context() as m:
+        m.setattr(GSCArbiter, "_forward_2x2", lambda self, h, r, hold: None)
+        return arb(human, robot)
+
+
+@pytest.mark.parametrize("argmax", ["coefficient", "mode"])
+@pytest.mark.parametrize("coefficient", ["normalized", "paper"])
+@pytest.mark.parametrize("blocks", [1, 2])
+def test_2x2_arbiter_equals_general_path(batch_shape, dtype, argmax, coefficient, blocks, monkeypatch):
+    human = random_mixture(batch_shape, K=3, D=2 * blocks, dtype=dtype, blocks=blocks, spread=0.6)
+    robot = random_mixture(batch_shape, K=4, D=2 * blocks, dtype=dtype, blocks=blocks, spread=0.6)
+    logits = robot.logits.clone()
+    logits[..., -1] = float("-inf")  # one padded robot mode
+    robot = GaussianMixture(logits, robot.loc, block_covariance=robot.block_covariance)
+    for k in (None, 5):
+        arb = GSCArbiter(k=k, argmax=argmax, coefficient=coefficient)
+        fast, slow = arb(human, robot), _general(arb, human, robot, monkeypatch)
+        assert torch.equal(fast.pairs, slow.pairs) and torch.equal(fast.stop, slow.stop)
+        used = fast.pairs[..., 0] >= 0
+        assert torch.equal(fast.joint.logits[used], slow.joint.logits[used]) or torch.allclose(
+            fast.joint.logits[used], slow.joint.logits[used], rtol=1e-5 if dtype == torch.float32 else 1e-12
+        )
+        assert_close(fast.joint.loc[used], slow.joint.loc[used], "kept means", scale=10)
+        assert_close(fast.joint.block_covariance[used], slow.joint.block_covariance[used], "kept covariances", scale=10)
+        for name in ("pruned_mass", "log_evidence", "agreement"):
+            assert_close(getattr(fast, name), getattr(slow, name), name, scale=20)
+        # mode: both searches stop within tol (1e-5 float32, 1e-9 float64) of the mode, by different steps
+        assert_close(fast.command, slow.command, "command", scale=10 if argmax == "coefficient" else 100)
+
+
+def test_2x2_find_modes_matches_the_general_search_and_converges_faster(dtype):
+    gm = random_mixture((64,), K=4, D=2, dtype=dtype, spread=0.7)
+    fast = find_modes(gm)
+    origin = local_origin(gm.logits, gm.loc)
+    local = GaussianMixture._raw(gm.logits, gm.loc - origin.unsqueeze(-2), gm._cov, gm._tril)
+    modes, log_prob, _, counts = _mode_search(local, None, max_iter=1000, tol=None)
+    tol = 1e-3 if dtype == torch.float32 else 1e-6
+    assert (fast.modes - (modes + origin.unsqueeze(-2))).abs().max() < tol
+    # the fast search ends at a point at least as high (Newton finishes what mean-shift approaches slowly)
+    assert bool((fast.log_prob >= log_prob - (1e-5 if dtype == torch.float32 else 1e-12)).all())
+    assert fast.point_iterations.double().mean() <= counts.double().mean()
+    assert fast.modes.shape == (64, 4, 2) and fast.log_prob.shape == (64, 4)
+
+
+def test_exp_shifted_flushes_only_negligible_terms(dtype):
+    d = torch.tensor([0.0, -1.0, -30.0, -79.0, -90.0, -650.0, -800.0, float("-inf")], dtype=dtype)
+    got, want = exp_shifted(d), d.exp()
+    floor = 1e-34 if dtype == torch.float32 else 1e-303
+    assert bool((got[d == float("-inf")] == 0).all()) and bool((got >= 0).all())
+    assert bool(((got - want).abs() <= floor).all())
+    assert got[0] == 1.0
+
+
+def test_argmax0_is_the_first_maximum():
+    x = torch.tensor([[1.0, 5.0, 2.0, float("-inf")], [3.0, 5.0, 2.0, float("-inf")], [0.0, 1.0, 2.0, float("-inf")]])
+    assert torch.equal(_argmax0(x).squeeze(0), torch.tensor([1, 0, 0, 0]))
+    y = torch.randn(4, 1000)
+    assert torch.equal(_argmax0(y).squeeze(0), y.argmax(0))
