@@ -23,15 +23,18 @@ trainer:
       init_args:
         path: checkpoints/human_eth_ucy.pt
 model:
-  num_modes: 5
-  q: 0.03               # initial value; fitted (maximum likelihood of the futures) in setup
-  r_levels: [1.0e-06, 1.0e-04, 1.0e-03, 4.0e-03, 1.6e-02]
-  pos_var: 100.0
-  vel_var: 4.0
-  max_modes: 5
-  prune_threshold: 0.001
-  min_speed: 0.2
-  goal_blend_time: 1.5
+  model:                # the human model (its hyper-parameters; obs_len, horizon, dt linked from data)
+    class_path: gsc_torch.models.HumanIntentModel
+    init_args:
+      num_modes: 5
+      q: 0.03           # initial value; fitted (maximum likelihood of the futures) in setup
+      r_levels: [1.0e-06, 1.0e-04, 1.0e-03, 4.0e-03, 1.6e-02]
+      pos_var: 100.0
+      vel_var: 4.0
+      max_modes: 5
+      prune_threshold: 0.001
+      min_speed: 0.2
+      goal_blend_time: 1.5
   num_goals: 0          # goal modes off: they did not help on leave-one-scene-out ETH/UCY
   goal_radius: 2.0
   lbfgs_max_iter: 100

@@ -28,7 +28,7 @@ __all__ += [
 # --- end robot model ----------------------------------------------------------------------
 
 # --- human model (intent GP mixture + plain checkpoints) -----------------------------------
-from .human import HumanFrame, HumanIntentModel, HumanIntentTracker, synthetic_walks  # noqa: E402
+from .human import HumanFrame, HumanIntentModel, HumanIntentTracker  # noqa: E402
 from .human_checkpoint import CheckpointError, load_checkpoint, save_checkpoint  # noqa: E402
 from .human_kalman import IntegratedWienerKernel, KalmanFilterCV, integrated_wiener_covariance  # noqa: E402
 from .human_kmeans import KMeansResult, kmeans  # noqa: E402
@@ -45,6 +45,5 @@ __all__ += [
     "kmeans",
     "load_checkpoint",
     "save_checkpoint",
-    "synthetic_walks",
 ]
 # --- end human model ----------------------------------------------------------------------

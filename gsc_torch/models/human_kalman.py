@@ -32,12 +32,11 @@ import gpytorch
 import torch
 from torch import nn
 
-from ..linalg import psd_safe_cholesky
+from ..linalg import LOG_2PI, psd_safe_cholesky
 from ..mixture import GaussianMixture
+from .fitting import minimize
 
 __all__ = ["integrated_wiener_covariance", "IntegratedWienerKernel", "KalmanFilterCV", "check_observations"]
-
-_LOG_2PI = math.log(2.0 * math.pi)
 
 
 def check_observations(obs: torch.Tensor) -> torch.Tensor:
@@ -194,26 +193,15 @@ class KalmanFilterCV(nn.Module):
         L = psd_safe_cholesky(cov, name="Kalman predictive covariance")
         e = torch.linalg.solve_triangular(L, (fut.to(torch.float64) - mean), upper=False)  # B T 2
         T = fut.shape[1]
-        return -0.5 * e.pow(2).sum((-1, -2)) - 2.0 * L.diagonal(dim1=-2, dim2=-1).log().sum(-1) - T * _LOG_2PI
+        return -0.5 * e.pow(2).sum((-1, -2)) - 2.0 * L.diagonal(dim1=-2, dim2=-1).log().sum(-1) - T * LOG_2PI
 
     def fit(self, obs: torch.Tensor, fut: torch.Tensor, max_iter: int = 100) -> list[float]:
         """Maximum likelihood of ``fut`` given ``obs`` over ``(log q, log r)`` (full-batch L-BFGS).
 
         Returns the loss (negative log-likelihood per window and step) at every evaluation.
         """
-        opt = torch.optim.LBFGS([self.log_q, self.log_r], lr=1.0, max_iter=max_iter, line_search_fn="strong_wolfe")
-        losses: list[float] = []
         n = float(obs.shape[0] * fut.shape[1])
-
-        def closure() -> torch.Tensor:
-            opt.zero_grad()
-            loss = -self.future_log_prob(obs, fut).sum() / n
-            loss.backward()
-            losses.append(float(loss.detach()))
-            return loss
-
-        opt.step(closure)
-        return losses
+        return minimize(lambda: -self.future_log_prob(obs, fut).sum() / n, [self.log_q, self.log_r], max_iter=max_iter)
 
     def extra_repr(self) -> str:
         return f"dt={self.dt}, q={float(self.q.detach()):.4g}, r={float(self.r.detach()):.4g}, pos_var={self.pos_var}, vel_var={self.vel_var}"

@@ -25,8 +25,10 @@ real trajectories by maximising GPyTorch's exact marginal likelihood.
 
 from __future__ import annotations
 
+import math
+import os
 import warnings
-from typing import Literal
+from typing import Any, Literal
 
 import torch
 
@@ -38,7 +40,8 @@ with warnings.catch_warnings():
 from torch import nn
 
 from ..mixture import GaussianMixture
-from .planner import HomotopyPlanner, PlannerOutput
+from .fitting import minimize, scatter_nll
+from .planner import HomotopyPlanner, PlannerOutput, homotopy_signature
 
 __all__ = ["RobotIntentModel", "rbf_time_covariance"]
 
@@ -76,27 +79,6 @@ def rbf_time_covariance(
     return K + noise * torch.eye(K.shape[-1], dtype=K.dtype)
 
 
-class _ResidualGP(gpytorch.models.ExactGP):
-    """Series of residuals ``(S x n)`` at shared times, one set of hyper-parameters."""
-
-    def __init__(
-        self, x: torch.Tensor, y: torch.Tensor, likelihood: gpytorch.likelihoods.GaussianLikelihood, trend: bool
-    ) -> None:
-        super().__init__(x, y, likelihood)
-        self.mean_module = gpytorch.means.ZeroMean()
-        self.rbf = gpytorch.kernels.ScaleKernel(gpytorch.kernels.RBFKernel())
-        self.trend = trend
-        if trend:  # offset + velocity · t of each series, integrated out
-            self.linear = gpytorch.kernels.LinearKernel()
-            self.constant = gpytorch.kernels.ConstantKernel()
-
-    def forward(self, x: torch.Tensor) -> gpytorch.distributions.MultivariateNormal:
-        K = self.rbf(x)
-        if self.trend:
-            K = K + self.linear(x) + self.constant(x)
-        return gpytorch.distributions.MultivariateNormal(self.mean_module(x), K)
-
-
 class RobotIntentModel(nn.Module):
     r"""Homotopy classes of a multimodal planner as the robot's GP mixture.
 
@@ -113,6 +95,9 @@ class RobotIntentModel(nn.Module):
             collide) or ``"downweight"`` (their logit drops by ``collision_penalty``).
         collision_penalty: the log-weight penalty of ``"downweight"``.
         condition_on_start: condition the kernel prior on the known current position.
+        checkpoint: a robot checkpoint (``gsc-train`` with ``training/robot_*.yaml``): its fitted
+            ``temperature``, ``lengthscale``, ``outputscale`` and ``noise`` replace the four
+            arguments above (:func:`gsc_torch.models.robot_checkpoint.load_fitted`).
 
     Example:
         >>> import torch
@@ -141,6 +126,7 @@ class RobotIntentModel(nn.Module):
         collision: CollisionRule = "prune",
         collision_penalty: float = 5.0,
         condition_on_start: bool = True,
+        checkpoint: str | os.PathLike[str] | None = None,
     ) -> None:
         super().__init__()
         self.planner = planner if planner is not None else HomotopyPlanner()
@@ -161,6 +147,11 @@ class RobotIntentModel(nn.Module):
             ("noise", noise), ("prior_count", prior_count), ("collision_penalty", collision_penalty),
         ):
             self.register_buffer(name, torch.tensor(float(v), dtype=torch.float64))
+        self.checkpoint_meta: dict[str, Any] = {}
+        if checkpoint is not None:
+            from .robot_checkpoint import load_fitted
+
+            load_fitted(self, checkpoint)
 
     def extra_repr(self) -> str:
         return (
@@ -203,7 +194,16 @@ class RobotIntentModel(nn.Module):
         cov = (1 - alpha) * K + alpha * plan.sample_covariance  # B P 2 T T
         eye = torch.eye(T, dtype=dtype, device=device)
         cov = torch.where(plan.valid[..., None, None, None], cov, eye)
-        logits = -plan.costs / self.temperature.to(dtype)
+        logits = self.class_logits(plan)
+        return GaussianMixture.from_trajectories(logits, plan.paths, cov)
+
+    def class_logits(self, plan: PlannerOutput, temperature: torch.Tensor | float | None = None) -> torch.Tensor:
+        """``(B x P)`` normalised log weights of the classes: ``log_softmax(-cost / τ)`` with the
+        collision rule applied and padded classes ``-inf`` (``temperature``: default the buffer)."""
+        dtype = plan.costs.dtype
+        tau = self.temperature if temperature is None else torch.as_tensor(temperature, dtype=torch.float64)
+        costs = torch.where(plan.valid, plan.costs, torch.zeros_like(plan.costs))  # padded: +inf, kept out of the gradient
+        logits = -costs / tau.to(dtype)
         collides = plan.valid & ~plan.collision_free
         if self.collision == "prune":
             some_free = plan.collision_free.any(-1, keepdim=True)
@@ -211,8 +211,7 @@ class RobotIntentModel(nn.Module):
         else:
             logits = logits - self.collision_penalty.to(dtype) * collides.to(dtype)
         logits = logits.masked_fill(~plan.valid, float("-inf"))
-        logits = torch.log_softmax(logits, dim=-1)
-        return GaussianMixture.from_trajectories(logits, plan.paths, cov)
+        return torch.log_softmax(logits, dim=-1)
 
     def forward(
         self,
@@ -238,18 +237,17 @@ class RobotIntentModel(nn.Module):
         predictions: torch.Tensor | None = None,
         *,
         times: torch.Tensor | None = None,
-        iterations: int = 150,
-        lr: float = 0.05,
+        iterations: int = 100,
         anchored: bool = False,
     ) -> dict[str, float]:
         r"""Learn ``lengthscale``, ``outputscale`` and ``noise`` from real trajectories.
 
         The residuals ``trajectories - predictions`` (x and y of every trajectory are independent
         series with shared hyper-parameters) are fitted by an exact GP with
-        ``ScaleKernel(RBFKernel)`` and a Gaussian likelihood, maximising
-        ``gpytorch.mlls.ExactMarginalLogLikelihood`` with Adam, in float64. As all series share
-        one covariance, the likelihood is evaluated exactly from ``T + 1`` pseudo-series built
-        from the residuals' scatter matrix, so the cost does not grow with ``N``.
+        ``ScaleKernel(RBFKernel)`` and white noise, maximising the exact marginal likelihood by
+        full-batch L-BFGS (:func:`gsc_torch.models.fitting.minimize`), in float64. As all series
+        share one covariance, the likelihood is evaluated exactly from the residuals' scatter
+        matrix (:func:`gsc_torch.models.fitting.scatter_nll`), so the cost does not grow with ``N``.
 
         Args:
             trajectories: ``(N x T' x 2)`` observed future waypoints.
@@ -258,9 +256,10 @@ class RobotIntentModel(nn.Module):
                 velocity per trajectory and channel) is integrated out instead, by adding a
                 learned constant + linear kernel, so raw trajectories can be given.
             times: ``(T')`` their times; default the planner's ``dt, ..., T dt`` (``T' = T``).
-            iterations, lr: Adam settings.
+            iterations: L-BFGS iterations.
             anchored: the residual is known to be 0 at ``t = 0`` (predictions start at the
-                observed current position): add that point to every series.
+                observed current position): the kernel is conditioned on ``f(0) = 0`` (noise
+                free), as :meth:`prior_covariance` does with ``condition_on_start``.
 
         Returns:
             the fitted values (``lengthscale``, ``outputscale``, ``noise``) and the final mean
@@ -294,52 +293,137 @@ class RobotIntentModel(nn.Module):
             raise ValueError(f"times must have {T} entries, got {times.shape[0]}")
         y = resid.permute(0, 2, 1).reshape(2 * N, T)
         x = times
-        if anchored:
-            y = torch.cat([y.new_zeros(2 * N, 1), y], 1)
-            x = torch.cat([x.new_zeros(1), x])
         scale = float(y.std().clamp_min(1e-12))
         y = y / scale
         S, n = y.shape
-        # every series has the same covariance K, so the summed log likelihood only needs the
-        # scatter YᵀY = Σ λ_i v_i v_iᵀ: Σ_s yᵀK⁻¹y = Σ_i u_iᵀK⁻¹u_i with u_i = √λ_i v_i, and the
-        # log-determinant of the S - n missing series is that of a zero series. The exact MLL of
-        # n + 1 pseudo-series thus equals the residuals' (and is S/(n+1) times cheaper).
-        lam, vec = torch.linalg.eigh(y.T @ y)
-        pseudo = torch.cat([(vec * lam.clamp_min(0.0).sqrt()).T, y.new_zeros(1, n)])  # n+1 x n
-        X = x[None, :, None].expand(n + 1, -1, 1).contiguous()
-        likelihood = gpytorch.likelihoods.GaussianLikelihood(
-            noise_constraint=gpytorch.constraints.GreaterThan(1e-6)
-        ).to(torch.float64)
-        model = _ResidualGP(X, pseudo, likelihood, trend=predictions is None).to(torch.float64)
+        # every series has the same covariance K, so the summed log likelihood needs only the
+        # scatter matrix Y^T Y (gsc_torch.models.fitting.scatter_nll): the cost does not grow with N
+        scatter = y.T @ y
+        X = torch.cat([x.new_zeros(1), x])[:, None] if anchored else x[:, None]
+        trend = predictions is None
+        rbf = gpytorch.kernels.ScaleKernel(gpytorch.kernels.RBFKernel()).to(torch.float64)
+        noise_c = gpytorch.constraints.GreaterThan(1e-6)
+        raw_noise = torch.nn.Parameter(torch.zeros((), dtype=torch.float64))
         span = float(x.max() - x.min())
-        model.rbf.base_kernel.lengthscale = min(float(self.lengthscale), span) if span > 0 else float(self.lengthscale)
-        model.rbf.outputscale = 1.0
-        likelihood.noise = 1e-2
-        if model.trend:  # start the trend variances at the least-squares lines' spread
+        rbf.base_kernel.lengthscale = min(float(self.lengthscale), span) if span > 0 else float(self.lengthscale)
+        rbf.outputscale = 1.0
+        raw_noise.data.fill_(float(noise_c.inverse_transform(torch.tensor(1e-2, dtype=torch.float64))))
+        kernels: list[gpytorch.kernels.Kernel] = [rbf]
+        if trend:  # offset + velocity * t of each series, integrated out; start at the least-squares lines' spread
+            linear = gpytorch.kernels.LinearKernel().to(torch.float64)
+            constant = gpytorch.kernels.ConstantKernel().to(torch.float64)
             xc = x - x.mean()
             slope = (y * xc).sum(-1) / xc.square().sum().clamp_min(1e-12)
             intercept = y.mean(-1) - slope * x.mean()
-            model.linear.variance = float(slope.square().mean().clamp_min(1e-4))
-            model.constant.constant = intercept.square().mean().clamp_min(1e-4).reshape(1)
-            resid_line = y - intercept[:, None] - slope[:, None] * x
-            model.rbf.outputscale = float(resid_line.var().clamp_min(1e-4))
-        mll = gpytorch.mlls.ExactMarginalLogLikelihood(likelihood, model)
-        model.train()
-        likelihood.train()
-        opt = torch.optim.Adam(model.parameters(), lr=lr)
-        value = float("nan")
-        for _ in range(iterations):
-            opt.zero_grad()
-            per = mll(model(X), pseudo)  # n+1 values, each log N(u_i | 0, K) / n
-            loss = -(per[:n].sum() + (S - n) * per[n]) / S  # mean per-point log likelihood
-            loss.backward()
-            opt.step()
-            value = -float(loss.detach())
+            linear.variance = float(slope.square().mean().clamp_min(1e-4))
+            constant.constant = intercept.square().mean().clamp_min(1e-4).reshape(1)
+            rbf.outputscale = float((y - intercept[:, None] - slope[:, None] * x).var().clamp_min(1e-4))
+            kernels += [linear, constant]
+        params = [p for k in kernels for p in k.parameters()] + [raw_noise]
+        eye = torch.eye(n, dtype=torch.float64)
+
+        def covariance() -> torch.Tensor:
+            K = sum(k(X).to_dense() for k in kernels)
+            if anchored:  # conditioned on the known start, f(0) = 0 (as prior_covariance)
+                K = K[1:, 1:] - K[1:, :1] @ K[:1, 1:] / K[0, 0]
+            return K + noise_c.transform(raw_noise) * eye
+
+        losses = minimize(lambda: scatter_nll(covariance(), scatter, S) / (S * n), params, max_iter=iterations)
+        value = -losses[-1]  # mean log likelihood per point
         with torch.no_grad():
-            ls = float(model.rbf.base_kernel.lengthscale.reshape(()))
-            os_ = float(model.rbf.outputscale.reshape(())) * scale**2
-            noise = float(likelihood.noise.reshape(())) * scale**2
+            ls = float(rbf.base_kernel.lengthscale.reshape(()))
+            os_ = float(rbf.outputscale.reshape(())) * scale**2
+            noise = float(noise_c.transform(raw_noise)) * scale**2
         self.lengthscale.fill_(ls)
         self.outputscale.fill_(os_)
         self.noise.fill_(noise)
         return {"lengthscale": ls, "outputscale": os_, "noise": noise, "mll": value}
+
+    def fit_temperature(
+        self, plan: PlannerOutput, chosen: torch.Tensor, max_iter: int = 50, bounds: tuple[float, float] = (1e-3, 10.0)
+    ) -> dict[str, float]:
+        r"""Learn ``τ`` by maximum likelihood of the classes real walkers took.
+
+        Maximises ``sum_b log w_b[chosen_b](τ)`` (:meth:`class_logits`) over the problems where
+        the chosen class is collision-free and one of at least two classes with a finite weight.
+        The others say nothing about ``τ``: with one class there is no choice, and where the
+        planner finds the walker's own class in collision (a companion walking closer than the
+        planner's radii, say) its cost is dominated by the collision penalty, not by preference.
+
+        Args:
+            plan: the planner's output for ``B`` problems.
+            chosen: ``(B,)`` int64 index of the class each walker took (``-1``: none of the
+                planned ones, skipped).
+            max_iter: L-BFGS iterations.
+            bounds: the range of ``τ`` searched (log scale).
+
+        Returns:
+            ``temperature``, the number of informative problems (``problems``), how often the
+            walker took the cheapest class (``cheapest_rate``) and the mean log likelihood
+            (``log_lik``); the buffer is updated in place. With no informative problem ``τ`` is
+            left as it is.
+        """
+        if chosen.shape != plan.costs.shape[:1]:
+            raise ValueError(f"chosen must be (B,) for B={plan.costs.shape[0]} problems, got {tuple(chosen.shape)}")
+        with torch.no_grad():
+            lw = self.class_logits(plan, torch.ones((), dtype=torch.float64))  # masks do not depend on τ
+            finite = torch.isfinite(lw)
+            idx = chosen.clamp_min(0)[:, None]
+            free = plan.collision_free.gather(1, idx).squeeze(1)
+            ok = (chosen >= 0) & free & (finite.sum(-1) >= 2) & finite.gather(1, idx).squeeze(1)
+        n = int(ok.sum())
+        if n == 0:
+            return {"temperature": float(self.temperature), "problems": 0.0, "cheapest_rate": float("nan"), "log_lik": float("nan")}
+        sub = PlannerOutput(*(f[ok] if isinstance(f, torch.Tensor) and f.shape[:1] == ok.shape else f for f in plan))
+        pick = chosen[ok][:, None]
+        cheapest = (sub.costs.masked_fill(~torch.isfinite(self.class_logits(sub, 1.0)), float("inf")).argmin(-1) == pick[:, 0])
+        # τ in [lo, hi] (log scale, a sigmoid): if every walker took the cheapest class, the
+        # likelihood keeps rising as τ -> 0, and the fit stops at the bound instead of diverging
+        lo, hi = math.log(bounds[0]), math.log(bounds[1])
+        t0 = min(max(float(self.temperature), bounds[0] * 1.01), bounds[1] / 1.01)
+        x0 = (math.log(t0) - lo) / (hi - lo)
+        u = torch.nn.Parameter(torch.tensor(math.log(x0 / (1 - x0)), dtype=torch.float64))
+
+        def tau_of(v: torch.Tensor) -> torch.Tensor:
+            return (lo + (hi - lo) * torch.sigmoid(v)).exp()
+
+        def loss() -> torch.Tensor:
+            return -self.class_logits(sub, tau_of(u)).gather(1, pick).mean()
+
+        losses = minimize(loss, [u], max_iter=max_iter)
+        tau = float(tau_of(u.detach()))
+        if not math.isfinite(tau):
+            raise ValueError(f"temperature fit diverged (τ = {tau})")
+        self.temperature.fill_(tau)
+        return {"temperature": tau, "problems": float(n), "cheapest_rate": float(cheapest.double().mean()), "log_lik": -losses[-1]}
+
+    def observed_class(
+        self,
+        plan: PlannerOutput,
+        paths: torch.Tensor,
+        start: torch.Tensor,
+        goal: torch.Tensor,
+        obstacles: torch.Tensor | None = None,
+        *,
+        crowd: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """``(B,)`` int64 index of the planned class the observed path ``paths (B x T x 2)`` took.
+
+        The path's homotopy signature (same obstacles and crowd as the plan) is compared with the
+        classes' on the obstacles and people where the planned classes differ (the ones that
+        decide between them; a problem with one class is always that class). ``-1``: the path
+        takes none of the planned classes.
+        """
+        sig = homotopy_signature(
+            paths[:, None], start, goal, obstacles, crowd=crowd, min_winding=self.planner.min_winding
+        )  # B 1 M'
+        ref = plan.signatures[:, :1]
+        differs = ((plan.signatures != ref) & plan.valid[..., None]).any(1, keepdim=True)  # B 1 M'
+        same = ((plan.signatures == sig) | ~differs).all(-1) & plan.valid  # B P
+        return torch.where(same.any(-1), same.to(torch.int8).argmax(-1), torch.full_like(same[:, 0], -1, dtype=torch.long))
+
+    # ------------------------------------------------------------------ checkpoints
+    @classmethod
+    def from_checkpoint(cls, path: str | os.PathLike[str], planner: HomotopyPlanner | None = None, **kwargs: Any) -> "RobotIntentModel":
+        """A model with the fitted values of a robot checkpoint (:mod:`gsc_torch.models.robot_checkpoint`)."""
+        return cls(planner, checkpoint=path, **kwargs)

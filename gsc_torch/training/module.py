@@ -14,9 +14,10 @@ Fitting happens in two parts:
 
 from __future__ import annotations
 
+import inspect
 import math
 import time
-from typing import Any, Sequence
+from typing import Any
 
 import lightning.pytorch as pl
 import torch
@@ -63,9 +64,13 @@ def mixture_metrics(mixture: GaussianMixture, fut: torch.Tensor) -> dict[str, to
 class HumanIntentLightningModule(pl.LightningModule):
     """Fits a :class:`HumanIntentModel` on a :class:`~gsc_torch.training.TrajectoryDataModule`.
 
+    The module is the training system around the model: the model's own hyper-parameters are
+    its constructor's (given once, as ``model``); the arguments here are about training only.
+
     Args:
-        obs_len, horizon, dt, num_modes, q, r_levels, pos_var, vel_var, max_modes,
-        prune_threshold, min_speed, goal_blend_time: passed to :class:`HumanIntentModel`.
+        model: the :class:`HumanIntentModel` to fit (default: ``HumanIntentModel()``). In a
+            recipe, ``model: {class_path: gsc_torch.models.HumanIntentModel, init_args: ...}``;
+            ``gsc-train`` links ``obs_len``, ``horizon`` and ``dt`` from the data module into it.
         num_goals: goals learned per training scene (k-means of track endpoints); 0 = none (default:
             goal modes did not help on leave-one-scene-out ETH/UCY).
         goal_radius: a track "ends at" a goal if its last position is within this distance (m).
@@ -76,18 +81,7 @@ class HumanIntentLightningModule(pl.LightningModule):
 
     def __init__(
         self,
-        obs_len: int = 8,
-        horizon: int = 12,
-        dt: float = 0.4,
-        num_modes: int = 5,
-        q: float = 0.03,
-        r_levels: Sequence[float] = (1e-6, 1e-4, 1e-3, 4e-3, 1.6e-2),
-        pos_var: float = 100.0,
-        vel_var: float = 4.0,
-        max_modes: int = 5,
-        prune_threshold: float = 1e-3,
-        min_speed: float = 0.2,
-        goal_blend_time: float = 1.5,
+        model: HumanIntentModel | None = None,
         num_goals: int = 0,
         goal_radius: float = 2.0,
         lbfgs_max_iter: int = 100,
@@ -95,22 +89,8 @@ class HumanIntentLightningModule(pl.LightningModule):
         seed: int = 0,
     ) -> None:
         super().__init__()
-        r_levels = [float(x) for x in r_levels]
-        self.save_hyperparameters()
-        self.model = HumanIntentModel(
-            obs_len=obs_len,
-            horizon=horizon,
-            dt=dt,
-            num_modes=num_modes,
-            q=q,
-            r_levels=r_levels,
-            pos_var=pos_var,
-            vel_var=vel_var,
-            max_modes=max_modes,
-            prune_threshold=prune_threshold,
-            min_speed=min_speed,
-            goal_blend_time=goal_blend_time,
-        )
+        self.save_hyperparameters(ignore=["model"])  # the model's own settings live in its config
+        self.model = model if model is not None else HumanIntentModel()
         self._stats: tuple[int, tuple[int, ...], TrainingStatistics] | None = None
         self.fit_seconds: float = 0.0
         self._fit_start = 0.0
@@ -233,15 +213,19 @@ def fit_human_model(
 ) -> tuple[HumanIntentModel, float]:
     """Train with Lightning in-process and return ``(model, seconds)`` (no logger, no files).
 
+    ``module_kwargs`` holds :class:`HumanIntentModel` arguments (``obs_len``, ``horizon`` and
+    ``dt`` default to the data module's) and :class:`HumanIntentLightningModule` ones, by name.
+
     ``seconds`` covers the data-independent fit (statistics + L-BFGS), not reading the scenes.
     """
     from .checkpoint import ExportHumanModel
 
     datamodule.setup("fit")
-    module_kwargs.setdefault("obs_len", datamodule.obs_len)
-    module_kwargs.setdefault("horizon", datamodule.horizon)
-    module_kwargs.setdefault("dt", datamodule.dt)
-    module = HumanIntentLightningModule(**module_kwargs)
+    model_args = set(inspect.signature(HumanIntentModel).parameters)
+    model_kwargs = {k: module_kwargs.pop(k) for k in list(module_kwargs) if k in model_args}
+    for k in ("obs_len", "horizon", "dt"):
+        model_kwargs.setdefault(k, getattr(datamodule, k))
+    module = HumanIntentLightningModule(HumanIntentModel(**model_kwargs), **module_kwargs)
     kw: dict[str, Any] = dict(
         max_epochs=max_epochs,
         accelerator="cpu",

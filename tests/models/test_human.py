@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from gsc_torch import GaussianMixture
+from gsc_torch.data import synthetic_walks
 from gsc_torch.models import (  # imports gpytorch quietly (see gsc_torch.models)
     CheckpointError,
     HumanIntentModel,
@@ -17,7 +18,6 @@ from gsc_torch.models import (  # imports gpytorch quietly (see gsc_torch.models
     kmeans,
     load_checkpoint,
     save_checkpoint,
-    synthetic_walks,
 )
 from gsc_torch.models.human import init_modes, mixture_nll, precompute
 

@@ -177,3 +177,94 @@ def test_fig5_gsc_goes_left_blending_hits_the_obstacle() -> None:
     mlb = MixtureLinearBlendArbiter()(human, robot)
     blend = unflatten_trajectory(mlb.command)
     assert segment_min_distance(blend[0], start[0], obs[0, 0]) < 0.5  # through the obstacle
+
+
+# ---------------------------------------------------------------------- fitting from recorded paths
+def _crowd_problems(n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``n`` problems: start 0, goal 6 m ahead, one standing person near the straight line."""
+    g = torch.Generator().manual_seed(seed)
+    start = torch.zeros(n, 2, dtype=torch.float64)
+    goal = torch.tensor([6.0, 0.0], dtype=torch.float64).expand(n, 2).clone()
+    person = torch.stack([torch.full((n,), 3.0, dtype=torch.float64), 0.6 * torch.rand(n, generator=g, dtype=torch.float64) - 0.3], -1)
+    crowd = person[:, None, None, :].expand(n, 12, 1, 2).clone()
+    return start, goal, crowd
+
+
+def _anchored_residuals(times: torch.Tensor, n: int, ls: float, os_: float, noise: float, seed: int) -> torch.Tensor:
+    K = rbf_time_covariance(times, ls, os_, noise, condition_on_start=True)
+    L = torch.linalg.cholesky(K)
+    z = torch.randn(n, 2, times.shape[0], 1, generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
+    return (L @ z).squeeze(-1).transpose(1, 2)  # n T 2
+
+
+def test_fit_kernel_anchored_recovers_the_conditioned_prior() -> None:
+    planner = HomotopyPlanner(horizon=12, dt=0.4)
+    resid = _anchored_residuals(planner.times, 400, 1.0, 0.05, 1e-3, seed=3)
+    model = RobotIntentModel(planner)
+    preds = torch.zeros_like(resid)
+    fit = model.fit_kernel(resid, preds, anchored=True)
+    assert abs(fit["lengthscale"] - 1.0) < 0.1 and abs(fit["outputscale"] - 0.05) < 0.1 * 0.05
+    assert abs(fit["noise"] - 1e-3) < 0.2e-3
+
+
+def test_fit_temperature_recovers_the_class_temperature() -> None:
+    model = RobotIntentModel(HomotopyPlanner(horizon=12, dt=0.4, num_candidates=8, iterations=10))
+    start, goal, crowd = _crowd_problems(400, seed=1)
+    with torch.no_grad():
+        plan = model.plan(start, goal, crowd=crowd, generator=torch.Generator().manual_seed(0))
+    assert int((plan.valid.sum(-1) >= 2).sum()) > 300
+    true_tau = 0.4
+    probs = model.class_logits(plan, true_tau).exp()
+    chosen = torch.multinomial(probs, 1, generator=torch.Generator().manual_seed(2)).squeeze(-1)
+    chosen[:5] = -1  # unmatched problems are skipped
+    fit = model.fit_temperature(plan, chosen)
+    assert abs(fit["temperature"] - true_tau) < 0.25 * true_tau, fit
+    assert float(model.temperature) == pytest.approx(fit["temperature"])
+    assert 0.0 < fit["cheapest_rate"] < 1.0 and fit["problems"] <= 395
+    # every walker takes the cheapest class: the likelihood rises as tau -> 0; the fit stops at the bound
+    cheapest = model.class_logits(plan, 1.0).argmax(-1)
+    assert model.fit_temperature(plan, cheapest, bounds=(1e-3, 10.0))["temperature"] < 2e-3
+
+
+def test_observed_class_is_the_side_the_path_passes() -> None:
+    model = RobotIntentModel(HomotopyPlanner(horizon=12, dt=0.4))
+    start, goal, obstacles, radii = fig5_scene(batch=2)
+    plan = model.plan(start, goal, obstacles, radii, generator=torch.Generator().manual_seed(0))
+    t = torch.linspace(0.5, 6.0, 12, dtype=torch.float64)
+    bump = 1.2 * torch.sin(torch.pi * t / 6.0)
+    left = torch.stack([t, bump], -1)
+    right = torch.stack([t, -bump], -1)
+    chosen = model.observed_class(plan, torch.stack([left, right]), start, goal, obstacles)
+    sides = plan.signatures[torch.arange(2), chosen, 0].tolist()
+    assert sides == [1, -1]
+
+
+def test_robot_checkpoint_round_trip_and_named_errors(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from gsc_torch.models import CheckpointError
+    from gsc_torch.models.robot_checkpoint import ROBOT_FORMAT, save_robot_checkpoint
+
+    fitted = RobotIntentModel(HomotopyPlanner(), temperature=0.2, lengthscale=0.9, outputscale=0.05, noise=2e-4)
+    path = save_robot_checkpoint(fitted, tmp_path / "robot.pt", meta={"train_scenes": ["hotel"]})
+    state = torch.load(path, weights_only=True)
+    assert state["format"] == ROBOT_FORMAT and state["planner"]["horizon"] == 12
+    loaded = RobotIntentModel(HomotopyPlanner(), temperature=1.0, noise=0.5, checkpoint=path)
+    for k in ("temperature", "lengthscale", "outputscale", "noise"):
+        assert torch.equal(getattr(loaded, k), getattr(fitted, k)), k
+    assert loaded.checkpoint_meta["train_scenes"] == ["hotel"]
+    assert float(RobotIntentModel.from_checkpoint(path).lengthscale) == 0.9
+    with pytest.raises(CheckpointError, match="missing.pt.*no such file"):
+        RobotIntentModel(checkpoint=tmp_path / "missing.pt")
+    (tmp_path / "junk.pt").write_bytes(b"not a torch file")
+    with pytest.raises(CheckpointError, match="junk.pt.*cannot be read"):
+        RobotIntentModel(checkpoint=tmp_path / "junk.pt")
+    for name, bad, match in (
+        ("format", {**state, "format": "gsc_torch.human_intent"}, "format"),
+        ("version", {**state, "version": 7}, "unsupported version 7"),
+        ("fitted", {k: v for k, v in state.items() if k != "fitted"}, "missing key 'fitted'"),
+        ("negative", {**state, "fitted": {**state["fitted"], "noise": -1.0}}, r"fitted\['noise'\] must be a positive"),
+        ("nan", {**state, "fitted": {**state["fitted"], "lengthscale": float("nan")}}, r"fitted\['lengthscale'\]"),
+    ):
+        p = tmp_path / f"{name}.pt"
+        torch.save(bad, p)
+        with pytest.raises(CheckpointError, match=match):
+            RobotIntentModel(checkpoint=p)

@@ -1,6 +1,5 @@
 """The human intent model: GP mixture (:mod:`.model`), its fitting (:mod:`.fitting`), the online tracker (:mod:`.tracker`)."""
 
-from ...data.synthetic import synthetic_walks
 from .fitting import TrainingStatistics, base_nll, fit_base_noise, fit_human_model, init_modes, mixture_nll, precompute
 from .model import NUM_FEATURES, BasePrediction, HumanFrame, HumanIntentModel
 from .tracker import HumanIntentTracker
@@ -18,5 +17,4 @@ __all__ = [
     "init_modes",
     "mixture_nll",
     "precompute",
-    "synthetic_walks",
 ]

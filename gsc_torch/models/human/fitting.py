@@ -13,22 +13,21 @@ learned parameters enter each mode's covariance as a scale and a rank-one term,
   over the heading-frame residuals of the training futures per unit speed, weights by their
   frequencies.
 * :func:`mixture_nll`: ``-sum_windows log sum_k w_k N(future | mu_k, Sigma_k)``, exact.
-* :func:`fit_human_model`: both, then full-batch L-BFGS on the mean NLL per window and step.
+* :func:`fit_human_model`: both, then full-batch L-BFGS (:func:`gsc_torch.models.fitting.minimize`) on the mean NLL per window and step.
 """
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import torch
 
+from ...linalg import LOG_2PI
+from ..fitting import minimize
 from ..human_kmeans import kmeans
 from .model import HumanIntentModel
 
 __all__ = ["TrainingStatistics", "base_nll", "fit_base_noise", "precompute", "init_modes", "mixture_nll", "fit_human_model"]
-
-_LOG_2PI = math.log(2.0 * math.pi)
 
 
 class TrainingStatistics(NamedTuple):
@@ -69,7 +68,7 @@ def base_nll(model: HumanIntentModel, obs: torch.Tensor, fut: torch.Tensor) -> t
         L = torch.linalg.cholesky(cov)  # N J T T
         e = torch.linalg.solve_triangular(L, r, upper=False)
         half_logdet = L.diagonal(dim1=-2, dim2=-1).log().sum(-1)
-    lc = -0.5 * e.pow(2).sum((-1, -2)) - 2.0 * half_logdet - T * _LOG_2PI
+    lc = -0.5 * e.pow(2).sum((-1, -2)) - 2.0 * half_logdet - T * LOG_2PI
     return -torch.logsumexp(lp + lc, -1)
 
 
@@ -79,19 +78,8 @@ def fit_base_noise(model: HumanIntentModel, obs: torch.Tensor, fut: torch.Tensor
     Returns the loss (NLL per window and step) at every evaluation.
     """
     raw = model.kernel.raw_q
-    raw.requires_grad_(True)
-    opt = torch.optim.LBFGS([raw], lr=1.0, max_iter=max_iter, line_search_fn="strong_wolfe")
-    losses: list[float] = []
     n = float(obs.shape[0] * fut.shape[1])
-
-    def closure() -> torch.Tensor:
-        opt.zero_grad()
-        loss = base_nll(model, obs, fut).sum() / n
-        loss.backward()
-        losses.append(float(loss.detach()))
-        return loss
-
-    opt.step(closure)
+    losses = minimize(lambda: base_nll(model, obs, fut).sum() / n, [raw], max_iter=max_iter)
     raw.requires_grad_(False)  # fixed from here on (the mode stage does not use it; DDP must not wait for it)
     model._solve_cache = {}
     return losses
@@ -154,7 +142,7 @@ def mixture_nll(model: HumanIntentModel, stats: TrainingStatistics) -> torch.Ten
     den = 1.0 + beta * ww
     maha = (e.pow(2).sum(-1) - beta * dot.pow(2) / den) / g
     logdet = 2.0 * stats.half_logdet[:, None] + den.log() + T * g.log()
-    lc = -0.5 * (maha + logdet).sum(-1) - T * _LOG_2PI  # N K (two channels)
+    lc = -0.5 * (maha + logdet).sum(-1) - T * LOG_2PI  # N K (two channels)
     return -torch.logsumexp(model.mode_logits(stats.features) + lc, -1)
 
 
@@ -174,18 +162,7 @@ def fit_human_model(
     losses = fit_base_noise(model, obs, fut)
     stats = precompute(model, obs, fut)
     init_modes(model, stats, generator)
-    params = model.mode_parameters()
-    opt = torch.optim.LBFGS(params, lr=1.0, max_iter=max_iter, line_search_fn="strong_wolfe")
     n = float(obs.shape[0] * fut.shape[1])
-
-    def closure() -> torch.Tensor:
-        opt.zero_grad()
-        loss = mixture_nll(model, stats).sum() / n
-        loss.backward()
-        losses.append(float(loss.detach()))
-        return loss
-
-    for _ in range(steps):
-        opt.step(closure)
+    losses += minimize(lambda: mixture_nll(model, stats).sum() / n, model.mode_parameters(), max_iter=max_iter, steps=steps)
     model.fitted.fill_(True)
     return losses

@@ -54,14 +54,13 @@ from typing import Any, NamedTuple, Sequence
 import torch
 from torch import nn
 
-from ...linalg import psd_safe_cholesky
+from ...linalg import LOG_2PI, psd_safe_cholesky
 from ...mixture import GaussianMixture
 from ..human_kalman import IntegratedWienerKernel, check_observations
 from ..human_kmeans import kmeans
 
 __all__ = ["HumanIntentModel", "HumanFrame", "BasePrediction", "NUM_FEATURES"]
 
-_LOG_2PI = math.log(2.0 * math.pi)
 #: Prefix features of the weight head: speed, speed², tanh(along acc.), tanh(cross acc.), |tanh(cross acc.)|.
 NUM_FEATURES = 5
 
@@ -520,11 +519,11 @@ class HumanIntentModel(nn.Module):
         cos = (dn * h[:, None]).sum(-1)
         kappa = self.kappa.clamp_min(0.0)
         moving = (fr.speed >= self.min_speed)[:, None]
-        log_vm = kappa * cos - (torch.log(torch.special.i0e(kappa)) + kappa) - _LOG_2PI
-        log_vm = torch.where(moving, log_vm, torch.full_like(log_vm, -_LOG_2PI))
+        log_vm = kappa * cos - (torch.log(torch.special.i0e(kappa)) + kappa) - LOG_2PI
+        log_vm = torch.where(moving, log_vm, torch.full_like(log_vm, -LOG_2PI))
         rate = self.goal_rate.clamp(1e-6, 1 - 1e-6)
         lg = rate.log() + lp[None] + log_vm
-        lf = (1 - rate).log() - _LOG_2PI + torch.zeros_like(lg[:, :1])
+        lf = (1 - rate).log() - LOG_2PI + torch.zeros_like(lg[:, :1])
         return torch.log_softmax(torch.cat([lg, lf], -1), -1)
 
     @torch.no_grad()
