@@ -316,12 +316,12 @@ class TrajectoryDataModule(pl.LightningDataModule):
         if self.train is not None:
             return
         if self.source == "synthetic":
-            g = torch.Generator().manual_seed(self.seed)
-            obs, fut = synthetic_walks(self.synthetic_size, self.obs_len, self.horizon, self.dt, generator=g)
+            gen = torch.Generator().manual_seed(self.seed)
+            obs, fut = synthetic_walks(self.synthetic_size, self.obs_len, self.horizon, self.dt, generator=gen)
             ends = fut[:, -1].clone()
             self.train = WindowSet(obs, fut, ends, torch.zeros(len(obs), dtype=torch.long), ["synthetic"])
             self.scene_endpoints = {"synthetic": ends.clone()}
-            o2, f2 = synthetic_walks(max(1, self.synthetic_size // 4), self.obs_len, self.horizon, self.dt, generator=g)
+            o2, f2 = synthetic_walks(max(1, self.synthetic_size // 4), self.obs_len, self.horizon, self.dt, generator=gen)
             self.test = WindowSet(o2, f2, f2[:, -1].clone(), torch.zeros(len(o2), dtype=torch.long), ["synthetic_test"])
             self.train = self._thin(self.train, self.max_train_windows)
             self.test = self._thin(self.test, self.max_eval_windows)
