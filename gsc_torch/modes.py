@@ -30,6 +30,10 @@ from .mixture import GaussianMixture
 
 __all__ = ["ModeSearchResult", "find_modes"]
 
+# Mean-shift iterations before the points still moving (the slow ones) switch to accelerated steps:
+# safeguarded Newton for one 2 x 2 block, stretched mean-shift steps otherwise (both climb).
+_NEWTON_AFTER = 5
+
 
 class ModeSearchResult(NamedTuple):
     """Result of :func:`find_modes`.
@@ -242,17 +246,31 @@ def _mode_search(
     return x.reshape(*batch, S, D), _log_prob(x, p), it, counts
 
 
+def _advance(x: torch.Tensor, p: _Params, beta: torch.Tensor, late: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """One iteration's increment (taken), the mean-shift increment (the stopping rule reads it)
+    and the next ``beta``; ``late`` (past ``_NEWTON_AFTER`` iterations): :func:`_stretch`."""
+    plain = _step(x, p)
+    if not late:
+        return plain, plain, beta
+    step, beta = _stretch(x, plain, p, beta)
+    return step, plain, beta
+
+
+def _masked_iteration(
+    x: torch.Tensor, p: _Params, active: torch.Tensor, counts: torch.Tensor, beta: torch.Tensor, tol: float, late: bool
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    step, plain, beta = _advance(x, p, beta, late)
+    moved = _moving(x + plain, plain, tol)
+    return torch.where(active[..., None, None], x + step, x), active & moved, counts + active, beta
+
+
 def _masked_loop(x: torch.Tensor, p: _Params, max_iter: int, tol: float) -> tuple[torch.Tensor, torch.Tensor, int]:
     active = torch.ones(x.shape[:-2], dtype=torch.bool, device=x.device)
     counts = torch.zeros(x.shape[:-2], dtype=torch.int64, device=x.device)
+    beta = torch.ones((*x.shape[:-2], 1, 1), dtype=x.dtype, device=x.device)
     it = 0
     for it in range(1, max_iter + 1):
-        step = _step(x, p)
-        new = x + step
-        counts = counts + active
-        moved = _moving(new, step, tol)
-        x = torch.where(active[..., None, None], new, x)
-        active = active & moved
+        x, active, counts, beta = _masked_iteration(x, p, active, counts, beta, tol, it > _NEWTON_AFTER)
         if not bool(active.any()):
             break
     return x, counts, it
@@ -265,21 +283,37 @@ def _masked_while(x: torch.Tensor, p: _Params, max_iter: int, tol: float) -> tup
     p = _map(torch.clone, p)
     active = torch.ones(x.shape[:-2], dtype=torch.bool, device=x.device)
     counts = torch.zeros(x.shape[:-2], dtype=torch.int64, device=x.device)
-    i0 = torch.zeros((), dtype=torch.int64, device=x.device)
+    beta = torch.ones((*x.shape[:-2], 1, 1), dtype=x.dtype, device=x.device)
+    early = min(_NEWTON_AFTER, max_iter)
+    for _ in range(early):  # unrolled: the iterations before the slow points' stretched steps
+        x, active, counts, beta = _masked_iteration(x, p, active, counts, beta, tol, False)
+    if max_iter == early:
+        return x, counts
+    i0 = torch.full((), early, dtype=torch.int64, device=x.device)
 
-    def cond(i: torch.Tensor, x: torch.Tensor, active: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
+    def cond(i: torch.Tensor, x: torch.Tensor, active: torch.Tensor, counts: torch.Tensor, beta: torch.Tensor) -> torch.Tensor:
         return (i < max_iter) & active.any()
 
     def body(
-        i: torch.Tensor, x: torch.Tensor, active: torch.Tensor, counts: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        step = _step(x, p)
-        new = x + step
-        moved = _moving(new, step, tol)
-        return i + 1, torch.where(active[..., None, None], new, x), active & moved, counts + active
+        i: torch.Tensor, x: torch.Tensor, active: torch.Tensor, counts: torch.Tensor, beta: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        return (i + 1, *_masked_iteration(x, p, active, counts, beta, tol, True))
 
-    _, x, _, counts = while_loop(cond, body, (i0, x.clone(), active, counts))
+    fresh = lambda t: t.clone(memory_format=torch.contiguous_format)  # noqa: E731  (strides as the body's)
+    _, x, _, counts, _ = while_loop(cond, body, (i0, fresh(x), active, counts, beta))
     return x, counts
+
+
+def _stretch(x: torch.Tensor, step: torch.Tensor, p: _Params, beta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The mean-shift ``step`` of points ``x (N x 1 x C x n)`` that it approaches slowly, stretched
+    by ``beta (N x 1 x 1 x 1)`` where that climbs (``log p(x + beta step) >= log p(x)``), and the
+    next ``beta``: doubled while the stretched steps climb (up to 1024), else back to 1 and the
+    plain step (mean-shift always climbs). Linear convergence with rate ``ρ`` speeds up to
+    ``|1 - beta (1 - ρ)|``; a point crawling away from a saddle doubles its pace."""
+    cand = beta * step
+    climbs = (_log_prob(x + cand, p) >= _log_prob(x, p)).reshape(beta.shape)
+    beta = torch.where(climbs, (2.0 * beta).clamp_max(1024.0), torch.ones_like(beta))
+    return torch.where(climbs, cand, step), beta
 
 
 def _active_set(x: torch.Tensor, p: _Params, max_iter: int, tol: float) -> tuple[torch.Tensor, torch.Tensor, int]:
@@ -295,12 +329,14 @@ def _active_set(x: torch.Tensor, p: _Params, max_iter: int, tol: float) -> tuple
     xw = flat
     active = torch.ones(P * S, dtype=torch.bool, device=x.device)
     counts = torch.zeros(P * S, dtype=torch.int64, device=x.device)
+    beta = torch.ones(P * S, 1, 1, 1, dtype=x.dtype, device=x.device)
     it = 0
     for it in range(1, max_iter + 1):
-        step = _step(xw, pw)
+        # the slow points (past _NEWTON_AFTER iterations): stretched while that climbs (_stretch)
+        step, plain, beta = _advance(xw, pw, beta, it > _NEWTON_AFTER)
         new = xw + step
         counts = counts.index_add(0, work, active.long())
-        moved = _moving(new, step, tol).squeeze(-1)
+        moved = _moving(xw + plain, plain, tol).squeeze(-1)  # the stopping rule of mean-shift
         xw = torch.where(active[:, None, None, None], new, xw)
         active = active & moved
         n_active = int(active.sum())
@@ -309,7 +345,7 @@ def _active_set(x: torch.Tensor, p: _Params, max_iter: int, tol: float) -> tuple
         if 2 * n_active <= active.numel():  # compact: write back, keep only the moving points
             flat = flat.index_copy(0, work, xw)
             keep = active.nonzero().squeeze(-1)
-            work, xw, pw = work[keep], xw[keep], _map(lambda t: t[keep], pw)
+            work, xw, pw, beta = work[keep], xw[keep], _map(lambda t: t[keep], pw), beta[keep]
             active = torch.ones(keep.numel(), dtype=torch.bool, device=x.device)
     flat = flat.index_copy(0, work, xw)
     return flat.reshape(*batch, S, C, n), counts.reshape(*batch, S), it
@@ -319,9 +355,6 @@ def _active_set(x: torch.Tensor, p: _Params, max_iter: int, tol: float) -> tuple
 # 2 x 2 blocks, structure of arrays with the points as columns (the batch last, contiguous): every
 # elementwise operation runs over whole rows of points, every reduction over components or blocks
 # is a sum of rows. Used by the arbiter for D = 2 problems (and any 2 x 2 block structure).
-_NEWTON_AFTER = 5  # mean-shift iterations before the stragglers switch to safeguarded Newton
-
-
 class _Cols(NamedTuple):
     """A mixture's step parameters for points as columns: ``lw (k x N)`` log weights minus half
     log-determinants, means ``m1, m2`` and precisions ``p11, p12, p22``, each ``(k x C x N)``."""
@@ -364,10 +397,15 @@ def _cols_step(x1: torch.Tensor, x2: torch.Tensor, p: _Cols) -> tuple[torch.Tens
     return (a22 * g1 - a12 * g2) / det, (a11 * g2 - a12 * g1) / det
 
 
-def _cols_newton_step(x1: torch.Tensor, x2: torch.Tensor, p: _Cols) -> tuple[torch.Tensor, torch.Tensor]:
-    """For one 2 x 2 block (``C = 1``): the Newton increment on ``log p`` where the Hessian is
-    negative definite and the step climbs, else the mean-shift increment (quadratic convergence
-    for the points that mean-shift approaches slowly, e.g. where two components merge).
+def _cols_newton_step(
+    x1: torch.Tensor, x2: torch.Tensor, p: _Cols, beta: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """For one 2 x 2 block (``C = 1``), the increments of the points that mean-shift approaches
+    slowly: the Newton increment on ``log p`` where the Hessian is negative definite, else the
+    mean-shift increment stretched by ``beta (N)`` (doubled while the stretched steps climb: a
+    point crawling away from a saddle), each taken only if it climbs, otherwise the plain
+    mean-shift increment (which always does). Returns the increments, the next ``beta`` and the
+    plain mean-shift increments (the stopping rule reads those, as without this step).
 
     With normalised responsibilities ``r``, ``g = Σ r_k q_k`` (``q_k = Σ_k^{-1}(μ_k - x)``) and
     ``A = Σ r_k Σ_k^{-1}``: ``-∇² log p = A + g g^T - Σ r_k q_k q_k^T``.
@@ -386,11 +424,13 @@ def _cols_newton_step(x1: torch.Tensor, x2: torch.Tensor, p: _Cols) -> tuple[tor
     h12 = a12 + g1 * g2 - (rq1 * q2).sum(0)
     h22 = a22 + g2 * g2 - (rq2 * q2).sum(0)
     hdet = h11 * h22 - h12 * h12
-    n1, n2 = (h22 * g1 - h12 * g2) / hdet, (h11 * g2 - h12 * g1) / hdet
-    lp_new, _, _ = _cols_terms(x1 + n1, x2 + n2, p)
-    climbs = (lp_new - m).exp().sum(0) >= tot  # log p(x + n) >= log p(x)
-    newton = ((h11 > 0) & (hdet > 0)).squeeze(0) & climbs
-    return torch.where(newton, n1, s1), torch.where(newton, n2, s2)
+    nd = ((h11 > 0) & (hdet > 0)).squeeze(0)
+    c1 = torch.where(nd, (h22 * g1 - h12 * g2) / hdet, beta * s1)
+    c2 = torch.where(nd, (h11 * g2 - h12 * g1) / hdet, beta * s2)
+    lp_new, _, _ = _cols_terms(x1 + c1, x2 + c2, p)
+    climbs = exp_shifted(lp_new - m).sum(0) >= tot  # log p(x + c) >= log p(x)
+    beta = torch.where(climbs & ~nd, (2.0 * beta).clamp_max(1024.0), torch.ones_like(beta))
+    return torch.where(climbs, c1, s1), torch.where(climbs, c2, s2), beta, s1, s2
 
 
 def _cols_log_prob(x1: torch.Tensor, x2: torch.Tensor, p: _Cols) -> torch.Tensor:
@@ -405,61 +445,79 @@ def _cols_moving(n1: torch.Tensor, n2: torch.Tensor, s1: torch.Tensor, s2: torch
     return step > tol * (1.0 + torch.maximum(n1.abs(), n2.abs()).amax(0))
 
 
+def _cols_advance(
+    x1: torch.Tensor, x2: torch.Tensor, p: _Cols, beta: torch.Tensor, late: bool
+) -> tuple[torch.Tensor, ...]:
+    """One iteration's increments ``s1, s2`` (taken), ``m1, m2`` (mean-shift: the stopping rule
+    reads these) and the next ``beta``; ``late`` (past ``_NEWTON_AFTER`` iterations, one block):
+    :func:`_cols_newton_step`."""
+    if late and x1.shape[0] == 1:
+        return _cols_newton_step(x1, x2, p, beta)
+    s1, s2 = _cols_step(x1, x2, p)
+    return s1, s2, beta, s1, s2
+
+
 def _cols_search(
     x1: torch.Tensor, x2: torch.Tensor, p: _Cols, *, max_iter: int, tol: float, masked: bool | None = None
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Mean-shift of the points ``x1, x2 (C x N)`` (each column its own mixture, ``p``):
-    the modes reached, the log density there ``(N)`` and the iterations of each point ``(N)``.
-    The same iteration and stopping rule as :func:`_mode_search`."""
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Mean-shift of the points ``x1, x2 (C x N)`` (each column its own mixture, ``p``): the
+    modes reached, the log density there ``(N)`` and the iterations of each point ``(N)``.
+
+    The stopping rule of :func:`_mode_search`; the points still moving after ``_NEWTON_AFTER``
+    iterations take the safeguarded Newton steps of :func:`_cols_newton_step` (one block). Every
+    point's iterates are the same whether it runs alone, masked or in an active set, eagerly or
+    traced (there the first iterations are unrolled, the rest is a ``while_loop``).
+    """
     N = x1.shape[-1]
     traced = _is_tracing()
     if masked is None:
         masked = traced or N <= 8
     active = torch.ones(N, dtype=torch.bool, device=x1.device)
     counts = torch.zeros(N, dtype=torch.int64, device=x1.device)
-    if traced:
-        from torch._higher_order_ops import while_loop
+    beta = torch.ones(N, dtype=x1.dtype, device=x1.device)
 
-        p = _Cols(*(t.clone() for t in p))  # fresh buffers (see _masked_while)
+    def masked_iteration(x1, x2, active, counts, beta, late):  # type: ignore[no-untyped-def]
+        s1, s2, beta, m1, m2 = _cols_advance(x1, x2, p, beta, late)
+        moved = _cols_moving(x1 + m1, x2 + m2, m1, m2, tol)
+        x1, x2 = torch.where(active, x1 + s1, x1), torch.where(active, x2 + s2, x2)
+        return x1, x2, active & moved, counts + active, beta
 
-        def cond(i: torch.Tensor, x1: torch.Tensor, x2: torch.Tensor, active: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
-            return (i < max_iter) & active.any()
-
-        def body(
-            i: torch.Tensor, x1: torch.Tensor, x2: torch.Tensor, active: torch.Tensor, counts: torch.Tensor
-        ) -> tuple[torch.Tensor, ...]:
-            s1, s2 = _cols_step(x1, x2, p)
-            n1, n2 = x1 + s1, x2 + s2
-            moved = _cols_moving(n1, n2, s1, s2, tol)
-            return i + 1, torch.where(active, n1, x1), torch.where(active, n2, x2), active & moved, counts + active
-
-        i0 = torch.zeros((), dtype=torch.int64, device=x1.device)
-        fresh = lambda t: t.clone(memory_format=torch.contiguous_format)  # noqa: E731  (strides as the body's)
-        _, x1, x2, _, counts = while_loop(cond, body, (i0, fresh(x1), fresh(x2), active, counts))
-        return x1, x2, _cols_log_prob(x1, x2, p), counts
     if masked:
-        for _ in range(max_iter):
-            s1, s2 = _cols_step(x1, x2, p)
-            n1, n2 = x1 + s1, x2 + s2
-            counts = counts + active
-            moved = _cols_moving(n1, n2, s1, s2, tol)
-            x1, x2 = torch.where(active, n1, x1), torch.where(active, n2, x2)
-            active = active & moved
-            if not bool(active.any()):
+        if traced:
+            p = _Cols(*(t.clone() for t in p))  # fresh buffers (see _masked_while)
+        early = min(_NEWTON_AFTER, max_iter)
+        for it in range(1, early + 1):
+            x1, x2, active, counts, beta = masked_iteration(x1, x2, active, counts, beta, False)
+            if not traced and not bool(active.any()):
                 break
+        if traced and max_iter > early:
+            from torch._higher_order_ops import while_loop
+
+            def cond(i, x1, x2, active, counts, beta):  # type: ignore[no-untyped-def]
+                return (i < max_iter) & active.any()
+
+            def body(i, x1, x2, active, counts, beta):  # type: ignore[no-untyped-def]
+                return (i + 1, *masked_iteration(x1, x2, active, counts, beta, True))
+
+            fresh = lambda t: t.clone(memory_format=torch.contiguous_format)  # noqa: E731  (strides as the body's)
+            i0 = torch.full((), early, dtype=torch.int64, device=x1.device)
+            state = (i0, fresh(x1), fresh(x2), active, counts, beta)
+            _, x1, x2, _, counts, _ = while_loop(cond, body, state)
+        elif not traced and bool(active.any()):
+            for it in range(early + 1, max_iter + 1):
+                x1, x2, active, counts, beta = masked_iteration(x1, x2, active, counts, beta, True)
+                if not bool(active.any()):
+                    break
         return x1, x2, _cols_log_prob(x1, x2, p), counts
     # active set (see _active_set): frozen by a mask, compacted when at most half still moves
     out1, out2 = x1, x2
     work = torch.arange(N, device=x1.device)
     pw, w1, w2 = p, x1, x2
-    newton = x1.shape[0] == 1
     for it in range(1, max_iter + 1):
-        # the points still moving after a few iterations are the slow ones: Newton where it climbs
-        s1, s2 = (_cols_newton_step if newton and it > _NEWTON_AFTER else _cols_step)(w1, w2, pw)
-        n1, n2 = w1 + s1, w2 + s2
+        s1, s2, beta, m1, m2 = _cols_advance(w1, w2, pw, beta, it > _NEWTON_AFTER)
         counts = counts.index_add(0, work, active.long())
-        moved = _cols_moving(n1, n2, s1, s2, tol)
-        w1, w2 = torch.where(active, n1, w1), torch.where(active, n2, w2)
+        moved = _cols_moving(w1 + m1, w2 + m2, m1, m2, tol)  # the stopping rule of mean-shift
+        w1, w2 = torch.where(active, w1 + s1, w1), torch.where(active, w2 + s2, w2)
         active = active & moved
         n_active = int(active.sum())
         if n_active == 0:
@@ -467,7 +525,7 @@ def _cols_search(
         if 2 * n_active <= active.numel():
             out1, out2 = out1.index_copy(-1, work, w1), out2.index_copy(-1, work, w2)
             keep = active.nonzero().squeeze(-1)
-            work, w1, w2 = work[keep], w1[:, keep], w2[:, keep]
+            work, w1, w2, beta = work[keep], w1[:, keep], w2[:, keep], beta[keep]
             pw = _Cols(*(t[..., keep] for t in pw))
             active = torch.ones(keep.numel(), dtype=torch.bool, device=x1.device)
     out1, out2 = out1.index_copy(-1, work, w1), out2.index_copy(-1, work, w2)

@@ -39,8 +39,11 @@ def test_2x2_arbiter_equals_general_path(batch_shape, dtype, argmax, coefficient
         assert_close(fast.joint.block_covariance[used], slow.joint.block_covariance[used], "kept covariances", scale=10)
         for name in ("pruned_mass", "log_evidence", "agreement"):
             assert_close(getattr(fast, name), getattr(slow, name), name, scale=20)
-        # mode: both searches stop within tol (1e-5 float32, 1e-9 float64) of the mode, by different steps
-        assert_close(fast.command, slow.command, "command", scale=10 if argmax == "coefficient" else 100)
+        if argmax == "coefficient":
+            assert_close(fast.command, slow.command, "command", scale=10)
+        else:  # both searches stop when the mean-shift step is below tol (1e-5 / 1e-9), accelerated differently
+            err = float((fast.command - slow.command).abs().max())
+            assert err < (2e-3 if dtype == torch.float32 else 1e-6), f"mode command differs by {err:.3g}"
 
 
 def test_2x2_find_modes_matches_the_general_search_and_converges_faster(dtype):
