@@ -57,7 +57,7 @@ def predict_log(
     dt: float = 0.4,
     stride: int = 1,
     max_gap: float | None = None,
-    plot_agents: Sequence[str] | None = None,
+    plot_agents: Sequence[str | int] | None = None,
     plot_dir: str | None = None,
 ) -> dict[str, Any]:
     """Predict every window of ``log`` with the human model checkpoint ``model``; write ``out``.
@@ -71,7 +71,7 @@ def predict_log(
         obs_len, horizon, dt: the window layout the model predicts with.
         stride: points between window starts of one track.
         max_gap: the longest gap bridged when resampling (s; default ``2 dt``).
-        plot_agents: agent ids to draw (PNG, into ``plot_dir``, default ``out``'s folder).
+        plot_agents: agent ids to draw (numbers or strings; PNG, into ``plot_dir``, default ``out``'s folder).
 
     Returns:
         ``{"out": path, "windows": n, "agents": m, "plots": [...]}``.

@@ -103,5 +103,5 @@ class ExportHumanModel(pl.Callback):
             metrics = heldout_metrics(model, test.obs, test.fut, dm.train.obs, dm.train.fut)
             heldout = f"the {len(test):,} held-out windows ({', '.join(dm.describe().get('test_scenes', []))})"
         command = " ".join(["gsc-train", *(shlex.quote(a) for a in sys.argv[1:])]) if Path(sys.argv[0]).name.startswith("gsc-train") else None
-        text = model_card(path.name, dm.describe(), metrics, heldout=heldout, model=model, command=command)
+        text = model_card(str(path), dm.describe(), metrics, heldout=heldout, model=model, command=command)
         return atomic_write(path.with_suffix(".md"), text)

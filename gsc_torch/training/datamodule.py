@@ -161,7 +161,7 @@ class TrajectoryDataModule(pl.LightningDataModule):
         source: str | None = None,
         synthetic_size: int = 2000,
         seed: int = 0,
-        logs: list[LogSpec | str] | None = None,
+        logs: list[dict[str, Any] | str | LogSpec] | None = None,  # dict first: a CLI override replaces, never merges
         split: str = "leave_one_out",
         test_logs: list[str] | None = None,
         train_logs: list[str] | None = None,

@@ -4,6 +4,7 @@ files, the splits, the generated model card, and every mismatch a clear message 
 from __future__ import annotations
 
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -170,18 +171,16 @@ def test_gsc_train_fit_on_logs_writes_the_checkpoint_and_a_model_card(lab_logs, 
     monkeypatch.setattr("sys.argv", ["gsc-train"])
     monkeypatch.setenv("JSONARGPARSE_DEPRECATION_WARNINGS", "off")  # as gsc-train's main() sets it  # LightningCLI(args=...) warns when sys.argv has pytest's arguments
     out = tmp_path / "model.pt"
+    recipe = Path(__file__).resolve().parents[2] / "training" / "human_logs.yaml"
     build_cli(
         [
             "fit",
+            f"--config={recipe}",
             f"--data.logs=[{{path: {lab_logs}/*.csv}}]",
             "--data.test_logs=[day2]",
             "--data.horizon=6",
-            "--trainer.max_epochs=1",
             "--trainer.logger=false",
-            "--trainer.enable_checkpointing=false",
             "--trainer.enable_progress_bar=false",
-            "--trainer.enable_model_summary=false",
-            "--trainer.callbacks+=gsc_torch.training.checkpoint.ExportHumanModel",
             f"--trainer.callbacks.path={out}",
             "--model.lbfgs_max_iter=5",
             "--model.kmeans_restarts=1",

@@ -26,7 +26,7 @@ import torch
 from torch import nn
 
 from ... import GaussianMixture, flatten_trajectory, unflatten_trajectory
-from ...data.logs import LogSpec
+from ...data.logs import LogSpec, as_log_spec
 from ...geometry import point_segment_distance, polyline_length
 from ..beliefs import (
     DestinationPrior,
@@ -175,7 +175,7 @@ class CrowdReplayScenario(Scenario):
         human_model: nn.Module,
         robot_model: nn.Module,
         name: str | None = None,
-        logs: Sequence[LogSpec] | None = None,
+        logs: Sequence[dict[str, Any] | str | LogSpec] | None = None,  # dict first: a CLI override replaces, never merges
         max_gap: float | None = None,
         obs_len: int = 8,
         horizon: int = 12,
@@ -224,7 +224,7 @@ class CrowdReplayScenario(Scenario):
             raise ValueError("robot_goal 'destinations' needs destination_split > 0 (the destinations' training split)")
         if not 0.0 <= min_destination_weight < 1.0:
             raise ValueError(f"min_destination_weight must lie in [0, 1), got {min_destination_weight!r}")
-        self.logs = [LogSpec(**x) if isinstance(x, dict) else x for x in (logs or [])]
+        self.logs = [as_log_spec(x, where=f"logs[{i}]") for i, x in enumerate(logs or [])]
         check_numbers(positive=dict(max_gap=max_gap))
         self.max_gap = max_gap
         self.scenes = list(scenes)
