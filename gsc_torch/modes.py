@@ -284,23 +284,20 @@ def _masked_while(x: torch.Tensor, p: _Params, max_iter: int, tol: float) -> tup
     active = torch.ones(x.shape[:-2], dtype=torch.bool, device=x.device)
     counts = torch.zeros(x.shape[:-2], dtype=torch.int64, device=x.device)
     beta = torch.ones((*x.shape[:-2], 1, 1), dtype=x.dtype, device=x.device)
-    early = min(_NEWTON_AFTER, max_iter)
-    for _ in range(early):  # unrolled: the iterations before the slow points' stretched steps
-        x, active, counts, beta = _masked_iteration(x, p, active, counts, beta, tol, False)
-    if max_iter == early:
-        return x, counts
-    i0 = torch.full((), early, dtype=torch.int64, device=x.device)
-
-    def cond(i: torch.Tensor, x: torch.Tensor, active: torch.Tensor, counts: torch.Tensor, beta: torch.Tensor) -> torch.Tensor:
-        return (i < max_iter) & active.any()
-
-    def body(
-        i: torch.Tensor, x: torch.Tensor, active: torch.Tensor, counts: torch.Tensor, beta: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        return (i + 1, *_masked_iteration(x, p, active, counts, beta, tol, True))
-
     fresh = lambda t: t.clone(memory_format=torch.contiguous_format)  # noqa: E731  (strides as the body's)
-    _, x, _, counts, _ = while_loop(cond, body, (i0, fresh(x), active, counts, beta))
+    state: tuple[torch.Tensor, ...] = (torch.zeros((), dtype=torch.int64, device=x.device), fresh(x), active, counts, beta)
+    # two while_loops: the early iterations, then the late ones (the slow points' stretched steps)
+    for stop, late in ((min(_NEWTON_AFTER, max_iter), False), (max_iter, True)):
+
+        def cond(i, x, active, counts, beta, stop=stop):  # type: ignore[no-untyped-def]
+            return (i < stop) & active.any()
+
+        def body(i, x, active, counts, beta, late=late):  # type: ignore[no-untyped-def]
+            *out, beta = _masked_iteration(x, p, active, counts, beta, tol, late)
+            return (i + 1, *out, beta if late else beta.clone())  # no input aliased as output
+
+        state = tuple(while_loop(cond, body, state))
+    _, x, _, counts, _ = state
     return x, counts
 
 
@@ -483,29 +480,27 @@ def _cols_search(
         return x1, x2, active & moved, counts + active, beta
 
     if masked:
-        if traced:
-            p = _Cols(*(t.clone() for t in p))  # fresh buffers (see _masked_while)
         early = min(_NEWTON_AFTER, max_iter)
-        for it in range(1, early + 1):
-            x1, x2, active, counts, beta = masked_iteration(x1, x2, active, counts, beta, False)
-            if not traced and not bool(active.any()):
-                break
-        if traced and max_iter > early:
+        if traced:  # two while_loops: the early iterations, then the late ones
             from torch._higher_order_ops import while_loop
 
-            def cond(i, x1, x2, active, counts, beta):  # type: ignore[no-untyped-def]
-                return (i < max_iter) & active.any()
-
-            def body(i, x1, x2, active, counts, beta):  # type: ignore[no-untyped-def]
-                return (i + 1, *masked_iteration(x1, x2, active, counts, beta, True))
-
+            p = _Cols(*(t.clone() for t in p))  # fresh buffers (see _masked_while)
             fresh = lambda t: t.clone(memory_format=torch.contiguous_format)  # noqa: E731  (strides as the body's)
-            i0 = torch.full((), early, dtype=torch.int64, device=x1.device)
-            state = (i0, fresh(x1), fresh(x2), active, counts, beta)
-            _, x1, x2, _, counts, _ = while_loop(cond, body, state)
-        elif not traced and bool(active.any()):
-            for it in range(early + 1, max_iter + 1):
-                x1, x2, active, counts, beta = masked_iteration(x1, x2, active, counts, beta, True)
+            state = (torch.zeros((), dtype=torch.int64, device=x1.device), fresh(x1), fresh(x2), active, counts, beta)
+            for stop, late in ((early, False), (max_iter, True)):
+
+                def cond(i, x1, x2, active, counts, beta, stop=stop):  # type: ignore[no-untyped-def]
+                    return (i < stop) & active.any()
+
+                def body(i, x1, x2, active, counts, beta, late=late):  # type: ignore[no-untyped-def]
+                    *out, beta = masked_iteration(x1, x2, active, counts, beta, late)
+                    return (i + 1, *out, beta if late else beta.clone())  # no input aliased as output
+
+                state = tuple(while_loop(cond, body, state))
+            _, x1, x2, _, counts, _ = state
+        else:
+            for it in range(1, max_iter + 1):
+                x1, x2, active, counts, beta = masked_iteration(x1, x2, active, counts, beta, it > early)
                 if not bool(active.any()):
                     break
         return x1, x2, _cols_log_prob(x1, x2, p), counts
