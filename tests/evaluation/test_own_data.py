@@ -9,6 +9,7 @@ import json
 from pathlib import Path
 
 import pytest
+import torch
 import yaml
 
 from gsc_torch.data import read_eth_ucy
@@ -71,3 +72,56 @@ def test_readme_own_data_walkthrough(tmp_path, monkeypatch, capsys):
     capsys.readouterr()
     assert gsc_eval(["--config", "eval.yaml"]) == 0
     assert "| crowd_replay | day1 | all | destinations | 12 (" in capsys.readouterr().out
+
+
+# ------------------------------------------------------------------ obstacle maps and known destinations
+def _plaza_scenario(root, **kw):
+    from gsc_torch.evaluation import ConstantTurnHumanModel, CrowdReplayScenario
+    from gsc_torch.models import HomotopyPlanner, RobotIntentModel
+
+    log = {"path": str(root / "eth_ucy" / "processed" / "crowds_zara01.txt"), "format": "eth_ucy", "name": "plaza",
+           "reader": {"seconds_per_frame": 0.04}}
+    robot = RobotIntentModel(HomotopyPlanner(horizon=12, dt=0.4, max_speed=1.8, num_candidates=8, iterations=10), noise=0.0025)
+    return CrowdReplayScenario([], ConstantTurnHumanModel(), robot, logs=[log], stride=6, max_episodes_per_scene=8, **kw)
+
+
+def test_an_obstacle_map_reaches_the_robot_belief_and_the_metrics_and_known_destinations_replace_learned_ones(tmp_path):
+    from gsc_torch.evaluation import RunContext
+    from gsc_torch.evaluation.metrics import obstacle_clearance
+    from gsc_torch.mixture import unflatten_trajectory
+
+    root = write_plaza(tmp_path, walkers=40)
+    free = _plaza_scenario(root)
+    free.setup(RunContext())
+    spec = free.episodes()[3]
+    b0 = free.build([spec])
+    assert b0.obstacles is None
+    paths = unflatten_trajectory(b0.robot.loc)[0]  # K T 2
+    best = paths[int(b0.robot.logits[0].argmax())]
+    pillar = best[6].tolist()  # on the robot's preferred path, half a horizon ahead
+    walled = _plaza_scenario(root, obstacles={"plaza": [[pillar[0], pillar[1], 0.4]]}, destinations={"plaza": [[0.0, 0.0], [9.0, 9.0]]})
+    walled.setup(RunContext())
+    b1 = walled.build([spec])
+    assert torch.equal(b1.obstacles, torch.tensor([[pillar]], dtype=b1.obstacles.dtype)) and float(b1.obstacle_radii) == 0.4
+    # every mode of the robot belief now passes the pillar; before, the best one went through it
+    modes = unflatten_trajectory(b1.robot.loc)[0][torch.isfinite(b1.robot.logits[0])]
+    assert float(obstacle_clearance(best[None], b1.obstacles, b1.obstacle_radii, platform_radius=0.0)) < 0
+    assert float(obstacle_clearance(modes, b1.obstacles.expand(len(modes), -1, -1), b1.obstacle_radii.expand(len(modes), -1),
+                                    platform_radius=0.0).min()) > 0
+    assert torch.equal(walled.destinations["plaza"].centres, torch.tensor([[0.0, 0.0], [9.0, 9.0]], dtype=torch.float64))
+    assert free.destinations["plaza"].centres.shape[0] > 2
+
+
+def test_obstacle_and_destination_settings_are_checked_by_name(tmp_path):
+    from gsc_torch.evaluation import RunContext
+
+    root = write_plaza(tmp_path, walkers=20)
+    with pytest.raises(ValueError, match=r"obstacles\['plaza'\]: expected a non-empty list of finite \[x, y, r\]"):
+        _plaza_scenario(root, obstacles={"plaza": [[1.0, 2.0]]})
+    with pytest.raises(ValueError, match=r"obstacles\['plaza'\]: every radius must be > 0 m"):
+        _plaza_scenario(root, obstacles={"plaza": [[1.0, 2.0, 0.0]]})
+    with pytest.raises(ValueError, match=r"destinations\['plaza'\]: expected a non-empty list of finite \[x, y\]"):
+        _plaza_scenario(root, destinations={"plaza": [[1.0, float("nan")]]})
+    scen = _plaza_scenario(root, obstacles={"hall": [[1.0, 2.0, 0.3]]})
+    with pytest.raises(ValueError, match=r"obstacles: \['hall'\] name no scene or log of this scenario; its scenes and logs: \['plaza'\]"):
+        scen.setup(RunContext())

@@ -139,6 +139,12 @@ class CrowdReplayScenario(Scenario):
             units, reader settings), each its own scene, put on the ``dt`` grid (gaps up to
             ``max_gap`` interpolated, longer ones split a track).
         max_gap: the longest gap bridged when resampling ``logs`` (s; default ``2 dt``).
+        obstacles: static obstacles per scene or log name, circles ``[x, y, r]`` in metres (the
+            recording's frame): the robot model plans around them and the metrics count a
+            collision with them (``< platform_radius + r``). Default: none.
+        destinations: known destinations per scene or log name, points ``[x, y]`` in metres:
+            they replace the k-means centres of ``robot_goal: destinations`` (the heading
+            concentration is still fitted on the training split). Default: learned.
         human_model: ``predict(obs, horizon)`` model (see :mod:`gsc_torch.evaluation.intent`).
         robot_model: ``model(start, goal, obstacles, radii, crowd=...)`` model.
         obs_len, horizon, dt: window (annotations) and spacing (s).
@@ -177,6 +183,8 @@ class CrowdReplayScenario(Scenario):
         name: str | None = None,
         logs: Sequence[dict[str, Any] | str | LogSpec] | None = None,  # dict first: a CLI override replaces, never merges
         max_gap: float | None = None,
+        obstacles: dict[str, list[list[float]]] | None = None,
+        destinations: dict[str, list[list[float]]] | None = None,
         obs_len: int = 8,
         horizon: int = 12,
         dt: float = 0.4,
@@ -227,6 +235,11 @@ class CrowdReplayScenario(Scenario):
         self.logs = [as_log_spec(x, where=f"logs[{i}]") for i, x in enumerate(logs or [])]
         check_numbers(positive=dict(max_gap=max_gap))
         self.max_gap = max_gap
+        self.obstacle_map = {k: _points(v, f"obstacles[{k!r}]", 3) for k, v in (obstacles or {}).items()}
+        for k, v in self.obstacle_map.items():
+            if bool((v[:, 2] <= 0).any()):
+                raise ValueError(f"obstacles[{k!r}]: every radius must be > 0 m, got {v[:, 2].tolist()}")
+        self.known_destinations = {k: _points(v, f"destinations[{k!r}]", 2) for k, v in (destinations or {}).items()}
         self.scenes = list(scenes)
         self.human_model, self.robot_model = human_model, robot_model
         self.obs_len, self.horizon, self.dt, self.stride = obs_len, horizon, dt, stride
@@ -270,6 +283,10 @@ class CrowdReplayScenario(Scenario):
         self.scenes = [sc for sc, _ in sources]
         if len(set(self.scenes)) != len(self.scenes):
             raise ValueError(f"scene and recording names must be unique, got {self.scenes}")
+        for what, given in (("obstacles", self.obstacle_map), ("destinations", self.known_destinations)):
+            unknown = sorted(set(given) - set(self.scenes))
+            if unknown:
+                raise ValueError(f"{what}: {unknown} name no scene or log of this scenario; its scenes and logs: {self.scenes}")
         for scene, recordings in sources:
             start = len(self._windows)
             train_tracks: list[np.ndarray] = []
@@ -306,7 +323,11 @@ class CrowdReplayScenario(Scenario):
                         f"scene {scene!r}: no track ends within the first destination_split = {self.destination_split} "
                         "of the recording, so no destination can be learned; raise destination_split"
                     )
-                centres, counts = learn_destinations(train_tracks, num_destinations=self.num_destinations)
+                if scene in self.known_destinations:
+                    centres = torch.as_tensor(self.known_destinations[scene], dtype=torch.float64)
+                    counts = torch.ones(centres.shape[0], dtype=torch.float64)
+                else:
+                    centres, counts = learn_destinations(train_tracks, num_destinations=self.num_destinations)
                 kappa = fit_heading_concentration(train_tracks, centres, dt=self.dt, window=self.speed_window)
                 self.destinations[scene] = DestinationPrior(centres, counts, kappa, len(train_tracks))
 
@@ -379,6 +400,20 @@ class CrowdReplayScenario(Scenario):
             "people_dest": torch.as_tensor(people_dest, dtype=dtype),
         }
 
+    def scene_obstacles(self, specs: Sequence[EpisodeSpec], dtype: torch.dtype) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        """Static obstacles of each episode's scene: centres ``(B x N x 2)`` and radii ``(B x N)``
+        (NaN rows pad scenes with fewer), or ``(None, None)`` when no scene of ``specs`` has any."""
+        sets = [self.obstacle_map.get(sp.info["scene"]) for sp in specs]
+        N = max((len(o) for o in sets if o is not None), default=0)
+        if N == 0:
+            return None, None
+        out = np.full((len(specs), N, 3), np.nan)
+        for b, o in enumerate(sets):
+            if o is not None:
+                out[b, : len(o)] = o
+        t = torch.as_tensor(out, dtype=dtype)
+        return t[..., :2], t[..., 2]
+
     def _forecast(self, people: torch.Tensor, horizon: int) -> torch.Tensor:
         """Crowd future ``(B x horizon x M x 2)`` given people ``(B x (≥2) x M x 2)`` from t0 - dt.
 
@@ -410,10 +445,13 @@ class CrowdReplayScenario(Scenario):
         n = ok.sum(-1).clamp_min(1)
         return torch.where(ok, step, torch.zeros_like(step)).sum(-1) / (n * self.dt)
 
-    def _plan(self, start: torch.Tensor, goal: torch.Tensor, forecast: torch.Tensor, history: torch.Tensor | None = None) -> GaussianMixture:
-        """The robot model's belief towards one goal per problem: no static obstacles, the
-        relevant crowd's forecast. ``history (B x L x 2)``: the platform's past positions, for
-        ``robot_speed = "operator"``."""
+    def _plan(
+        self, start: torch.Tensor, goal: torch.Tensor, forecast: torch.Tensor, history: torch.Tensor | None = None,
+        obstacles: torch.Tensor | None = None, radii: torch.Tensor | None = None,
+    ) -> GaussianMixture:
+        """The robot model's belief towards one goal per problem: the scene's static obstacles
+        (``(B x N x 2)``, NaN rows = none; ``None``: no obstacles), the relevant crowd's forecast.
+        ``history (B x L x 2)``: the platform's past positions, for ``robot_speed = "operator"``."""
         T = forecast.shape[1]
         rel = self._relevant(start, goal, forecast)
         counts = rel.sum(-1)
@@ -426,7 +464,11 @@ class CrowdReplayScenario(Scenario):
             ok = rel[part].gather(1, col)
             crowd = torch.where(ok[:, None, :, None], crowd, torch.full_like(crowd, float("nan")))
             with torch.no_grad():
-                out = self.robot_model(start[part], goal[part], start.new_zeros(len(part), 0, 2), None, crowd=crowd)
+                if obstacles is None:
+                    out = self.robot_model(start[part], goal[part], start.new_zeros(len(part), 0, 2), None, crowd=crowd)
+                else:
+                    assert radii is not None
+                    out = self.robot_model(start[part], goal[part], obstacles[part], radii[part], crowd=crowd)
             parts.append(self._check(out, "robot_model", start.dtype))
         robot = cat_mixtures(parts, torch.argsort(order))
         if self.robot_speed == "operator" and history is not None:
@@ -495,7 +537,11 @@ class CrowdReplayScenario(Scenario):
         used = torch.isfinite(logw)
         rows = used.flatten().nonzero().flatten()  # (b, g) pairs to plan, batch-major
         b_of = rows // G
-        part = self._plan(start[b_of], goals.flatten(0, 1)[rows], forecast[b_of], history[b_of])
+        obst, radii = self.scene_obstacles(specs, start.dtype)
+        part = self._plan(
+            start[b_of], goals.flatten(0, 1)[rows], forecast[b_of], history[b_of],
+            None if obst is None else obst[b_of], None if radii is None else radii[b_of],
+        )
         P, Dm = part.num_components, part.event_size
         logits = part.logits.new_full((B * G, P), float("-inf"))
         loc = part.loc.new_zeros(B * G, P, Dm)
@@ -566,11 +612,24 @@ class CrowdReplayScenario(Scenario):
         human = self._human(seen, specs)
         oracle = reference[:, -1] if self.robot_goal == "recorded_future" else None
         robot, goals = self._robot(specs, start, obs, self._forecast(people, T), dest, oracle)
+        obst, radii = self.scene_obstacles(specs, start.dtype)
         return EpisodeBatch(
             specs=list(specs), dt=self.dt, start=start, goal=dest, reference=reference,
-            people=people[:, 1 : T + 2], obstacles=None, obstacle_radii=None, human=human, robot=robot,
+            people=people[:, 1 : T + 2], obstacles=obst, obstacle_radii=radii, human=human, robot=robot,
             observed=seen, extra={"ego": ego, "people_all": people, "people_dest": g["people_dest"], "robot_goals": goals},
         )
+
+
+def _points(value: Any, where: str, width: int) -> np.ndarray:
+    """``value`` as a finite ``(n x width)`` float array (a named error otherwise)."""
+    try:
+        a = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        a = np.zeros((0, 0))
+    if a.ndim != 2 or a.shape[1] != width or a.shape[0] == 0 or not np.isfinite(a).all():
+        shape = "[x, y, r]" if width == 3 else "[x, y]"
+        raise ValueError(f"{where}: expected a non-empty list of finite {shape} in metres, got {value!r}")
+    return a
 
 
 def _resampled(tr: Any, dt: float) -> np.ndarray:
