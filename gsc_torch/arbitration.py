@@ -197,7 +197,7 @@ class GSCArbiter(Arbiter):
         self, human: GaussianMixture, robot: GaussianMixture, hold: torch.Tensor | None
     ) -> ArbitrationResult:
         human, robot = _align(human, robot)
-        if human.event_size == 2 * human.num_blocks:
+        if human.event_size == 2 * human.num_blocks and human.batch_shape.numel() >= _COLS_MIN_BATCH:
             out = self._forward_2x2(human, robot, hold)
             if out is not None:
                 return out
@@ -323,6 +323,11 @@ class GSCArbiter(Arbiter):
             command, joint, stop.reshape(batch), pruned.reshape(batch), pairs,
             log_evidence.reshape(batch), agreement.reshape(batch),
         )
+
+
+# Batches from this size take the batch-last 2 x 2 path; smaller ones (latency-bound: fewer ATen
+# calls matter more than vectorisation) the general path, whose 2 x 2 blocks are closed forms too.
+_COLS_MIN_BATCH = 64
 
 
 def _tol(tol: float | None, dtype: torch.dtype) -> float:

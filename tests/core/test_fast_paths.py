@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from gsc_torch import GaussianMixture, GSCArbiter, find_modes
+from gsc_torch import GaussianMixture, GSCArbiter, arbitration, find_modes
 from gsc_torch.arbitration import _argmax0
 from gsc_torch.linalg import exp_shifted
 from gsc_torch.modes import _mode_search, local_origin
@@ -27,6 +27,7 @@ def test_2x2_arbiter_equals_general_path(batch_shape, dtype, argmax, coefficient
     logits = robot.logits.clone()
     logits[..., -1] = float("-inf")  # one padded robot mode
     robot = GaussianMixture(logits, robot.loc, block_covariance=robot.block_covariance)
+    monkeypatch.setattr(arbitration, "_COLS_MIN_BATCH", 0)  # the fast path for every batch size
     for k in (None, 5):
         arb = GSCArbiter(k=k, argmax=argmax, coefficient=coefficient)
         fast, slow = arb(human, robot), _general(arb, human, robot, monkeypatch)
@@ -74,3 +75,17 @@ def test_argmax0_is_the_first_maximum():
     assert torch.equal(_argmax0(x).squeeze(0), torch.tensor([1, 0, 0, 0]))
     y = torch.randn(4, 1000)
     assert torch.equal(_argmax0(y).squeeze(0), y.argmax(0))
+
+
+def test_2x2_batch_last_path_exports_and_matches_eager():
+    """Batches of 64+ take the batch-last path; its traced mode search (two while_loops) gives the eager result."""
+    h = random_mixture((arbitration._COLS_MIN_BATCH,), K=3, D=2, dtype=torch.float64, spread=0.6)
+    r = random_mixture((arbitration._COLS_MIN_BATCH,), K=3, D=2, dtype=torch.float64, spread=0.6)
+    hold = torch.zeros(2, dtype=torch.float64)
+    arb = GSCArbiter()
+    want = arb(h, r, hold)
+    with torch.no_grad():
+        got = torch.export.export(arb, (h, r, hold)).module()(h, r, hold)
+    assert torch.equal(got.pairs, want.pairs) and torch.equal(got.stop, want.stop)
+    assert_close(got.command, want.command, "exported command", scale=10)
+    assert_close(got.joint.loc, want.joint.loc, "exported joint means", scale=10)
