@@ -106,12 +106,14 @@ def test_masked_mode_search_equals_active_set(blocks):
 
 
 def test_incompatible_batches_are_named_errors():
-    from gsc_torch import IncompatibleMixturesError
+    from gsc_torch import IncompatibleMixturesError, LinearBlendArbiter, MixtureLinearBlendArbiter, PolicyBlendArbiter, SwitchingArbiter
 
     h, r = random_mixture((3,), K=2, D=2), random_mixture((4,), K=2, D=2)
-    for argmax in ("coefficient", "mode"):
+    arbiters = [GSCArbiter(argmax="coefficient"), GSCArbiter(), LinearBlendArbiter(), LinearBlendArbiter(mode="mode"),
+                SwitchingArbiter(), MixtureLinearBlendArbiter(), PolicyBlendArbiter()]
+    for arb in arbiters:
         with pytest.raises(IncompatibleMixturesError, match="broadcast"):
-            GSCArbiter(argmax=argmax)(h, r)
+            arb(h, r)
 
 
 CHILD = """
