@@ -12,10 +12,17 @@ Numerics. The map is evaluated in residual form, :math:`x \\leftarrow x + A^{-1}
 origin (the mean of the mixture's heaviest component), so the fixed point is as exact as the
 residuals are: float32 finds the same modes at 10 km or at a UTM northing as at the origin.
 
+Slow points. Mean-shift converges linearly, and crawls where components merge or near a saddle.
+The points still moving after a few iterations therefore take accelerated steps that must climb
+(``log p`` may not decrease): for one 2 x 2 block the Newton step where the Hessian of ``log p`` is
+negative definite, otherwise the mean-shift step stretched by a factor doubled while that climbs.
+Every point still stops when its *mean-shift* step is below ``tol``, so the modes are the same
+fixed points, reached in fewer iterations (no point of the benchmark problems reaches the cap).
+
 Tracing. Eagerly, only points that still move are updated (an active set) and the loop ends when
 none moves. Under ``torch.compile`` / ``torch.export`` the same iteration runs as a
 ``while_loop`` over all points with a convergence mask (a converged point is frozen, exactly as
-the active set drops it), so the default arbiter compiles with ``fullgraph=True``, exports and
+the active set drops it; the early and the late iterations are two loops), so the default arbiter compiles with ``fullgraph=True``, exports and
 packages with AOTInductor, giving the eager result.
 """
 
