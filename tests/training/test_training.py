@@ -28,6 +28,7 @@ pytestmark = pytest.mark.filterwarnings(r"ignore:`isinstance\(treespec, LeafSpec
 REPO = Path(__file__).resolve().parents[2]
 RECIPE_LOO = REPO / "training" / "human_loo.yaml"
 RECIPE_ALL = REPO / "training" / "human_eth_ucy.yaml"
+RECIPE_ROBOT_LOO = REPO / "training" / "robot_loo.yaml"
 DATA = find_data_root()
 needs_data = pytest.mark.realdata  # skipped without the recordings (tests/conftest.py)
 
@@ -140,6 +141,102 @@ def test_print_config(capsys: pytest.CaptureFixture[str]) -> None:
     assert e.value.code in (0, None)
     out = capsys.readouterr().out
     assert "gsc_torch.training.checkpoint.ExportHumanModel" in out and "test_scene: null" in out
+    # the human model's settings live once, in the model (obs_len, horizon, dt linked from data)
+    assert "class_path: gsc_torch.models.HumanIntentModel" in out and "num_modes: 5" in out
+    model_part = out.split("\nmodel:\n", 1)[1].split("\ndata:\n", 1)[0]
+    assert "obs_len" not in model_part and "horizon" not in model_part
+
+
+def test_module_wraps_the_model_and_keeps_only_training_settings() -> None:
+    model = HumanIntentModel(num_modes=3, horizon=10)
+    module = HumanIntentLightningModule(model, lbfgs_max_iter=7)
+    assert module.model is model
+    assert dict(module.hparams) == {"num_goals": 0, "goal_radius": 2.0, "lbfgs_max_iter": 7, "kmeans_restarts": 3, "seed": 0}
+    dm = TrajectoryDataModule(source="synthetic", synthetic_size=300, test_scene=None, horizon=10)
+    fitted, _ = fit_human_model(dm, max_epochs=1, trainer_kwargs=QUIET, num_modes=3, lbfgs_max_iter=3)
+    assert fitted.num_modes == 3 and fitted.horizon == 10  # model arguments by name, horizon from the data
+
+
+def test_robot_recipe_parses(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit):
+        main(["fit", "--config", str(RECIPE_ROBOT_LOO), "--print_config"])
+    out = capsys.readouterr().out
+    assert "gsc_torch.training.robot_module.RobotIntentLightningModule" in out and "ExportRobotModel" in out
+    assert "max_problems: 500" in out and "test_scene: eth" in out
+
+
+def _crowd_problems(n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``n`` problems: start 0, goal 6 m ahead, one standing person near the straight line."""
+    g = torch.Generator().manual_seed(seed)
+    start = torch.zeros(n, 2, dtype=torch.float64)
+    goal = torch.tensor([6.0, 0.0], dtype=torch.float64).expand(n, 2).clone()
+    person = torch.stack([torch.full((n,), 3.0, dtype=torch.float64), 0.6 * torch.rand(n, generator=g, dtype=torch.float64) - 0.3], -1)
+    return start, goal, person[:, None, None, :].expand(n, 12, 1, 2).clone()
+
+
+def _anchored_residuals(times: torch.Tensor, n: int, ls: float, os_: float, noise: float, seed: int) -> torch.Tensor:
+    from gsc_torch.models import rbf_time_covariance
+
+    L = torch.linalg.cholesky(rbf_time_covariance(times, ls, os_, noise, condition_on_start=True))
+    z = torch.randn(n, 2, times.shape[0], 1, generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
+    return (L @ z).squeeze(-1).transpose(1, 2)  # n T 2
+
+
+def test_robot_module_recovers_known_parameters_on_synthetic_paths() -> None:
+    from gsc_torch.models import HomotopyPlanner, RobotIntentModel
+    from gsc_torch.training.robot_module import RobotIntentLightningModule, RobotProblems, _retime
+
+    planner = HomotopyPlanner(horizon=12, dt=0.4, max_speed=1.8, num_candidates=8, iterations=10)
+    module = RobotIntentLightningModule(RobotIntentModel(planner), batch_size=1000, seed=0)
+    start, goal, crowd = _crowd_problems(500, seed=4)
+    speed = torch.full((500,), 1.2, dtype=torch.float64)
+    dummy = RobotProblems(start, goal, torch.zeros(500, 12, 2, dtype=torch.float64), crowd, speed, torch.zeros(500, dtype=torch.long))
+    plan, _ = module._plan(dummy)  # the plan fit_robot will make (same seed, same batches)
+    true_tau, ls, os_, noise = 0.3, 1.2, 0.02, 5e-4
+    chosen = torch.multinomial(module.model.class_logits(plan, true_tau).exp(), 1, generator=torch.Generator().manual_seed(5)).squeeze(-1)
+    path = plan.paths[torch.arange(500), chosen]
+    future = _retime(path, start, speed, 0.4) + _anchored_residuals(planner.times, 500, ls, os_, noise, seed=6)
+    module.problems = dummy._replace(future=future)
+    fit = module.fit_robot()
+    assert fit["matched_rate"] > 0.95
+    assert abs(fit["lengthscale"] - ls) < 0.15 * ls and abs(fit["outputscale"] - os_) < 0.25 * os_, fit
+    assert abs(fit["temperature"] - true_tau) < 0.3 * true_tau, fit
+
+
+
+@needs_data
+@pytest.mark.filterwarnings("ignore:`LightningModule.configure_optimizers` returned `None`:UserWarning")
+def test_robot_cli_fit_writes_a_leave_one_scene_out_checkpoint(tmp_path: Path) -> None:
+    from gsc_torch.models import RobotIntentModel
+
+    main(
+        [
+            "fit",
+            "--config",
+            str(RECIPE_ROBOT_LOO),
+            "--data.test_scene=hotel",
+            "--model.init_args.max_problems=15",
+            f"--trainer.logger.init_args.save_dir={tmp_path}",
+        ]
+    )
+    path = next(tmp_path.rglob("robot_model.pt"))
+    robot = RobotIntentModel(checkpoint=path)
+    meta = robot.checkpoint_meta
+    assert meta["test_scenes"] == ["hotel"] and "hotel" not in meta["train_scenes"]
+    assert meta["fit"]["problems"] == 15 * len(meta["train_scenes"])
+    assert 0 < float(robot.temperature) and 0 < float(robot.noise) < float(robot.outputscale)
+    assert "robot_lengthscale" in (path.parent / "metrics.csv").read_text()
+
+
+@pytest.mark.parametrize("scene", ["eth", "hotel", "univ", "zara1", "zara2"])
+def test_shipped_robot_checkpoints_never_saw_their_test_scene(scene: str) -> None:
+    from gsc_torch.models.robot_checkpoint import read_robot_checkpoint
+
+    data = read_robot_checkpoint(REPO / "checkpoints" / f"robot_loo_{scene}.pt")
+    assert data["meta"]["test_scenes"] == [scene] and scene not in data["meta"]["train_scenes"]
+    assert data["planner"]["horizon"] == 12 and data["planner"]["dt"] == 0.4
+    full = read_robot_checkpoint(REPO / "checkpoints" / "robot_eth_ucy.pt")
+    assert full["meta"]["test_scenes"] == []
 
 
 @needs_data
