@@ -15,7 +15,7 @@ metrics, intervals), :mod:`.stats` (paired, clustered statistics), :mod:`.record
 :mod:`.runner` (:class:`Evaluation`), :mod:`.cli` (``gsc-eval``).
 """
 
-from .beliefs import LeaveOneSceneOutHumanModel
+from .beliefs import LeaveOneSceneOutHumanModel, LeaveOneSceneOutRobotModel
 from .intent import ConstantTurnHumanModel, DetourRobotModel, HumanCheckpoint, trajectory_covariance
 from .metrics import MetricConfig, coefficient_ratio, intention_ambiguity, mean_interval, path_metrics, wilson_interval
 from .records import RecordStore
@@ -65,4 +65,5 @@ __all__ = [
     "paired_difference",
     "SocialForceCrowd",
     "LeaveOneSceneOutHumanModel",
+    "LeaveOneSceneOutRobotModel",
 ]

@@ -35,6 +35,8 @@ __all__ = [
     "destination_log_weights",
     "sub_goal",
     "recent_velocity",
+    "LeaveOneSceneOutHumanModel",
+    "LeaveOneSceneOutRobotModel",
 ]
 
 
@@ -209,3 +211,54 @@ class LeaveOneSceneOutHumanModel(torch.nn.Module):
             raise ValueError(f"LeaveOneSceneOutHumanModel: no model for scene {scene!r}; it has {sorted(self.models)}")
         model: Any = self.models[scene]
         return model.predict(obs, horizon=horizon)
+
+
+class LeaveOneSceneOutRobotModel(torch.nn.Module):
+    """One fitted robot model per scene, each fitted without that scene (out of sample everywhere).
+
+    Every scene's :class:`~gsc_torch.models.RobotIntentModel` shares the ``planner`` and the
+    settings below and takes its four fitted values (class temperature, kernel lengthscale,
+    outputscale, noise) from the scene's robot checkpoint (``gsc-train`` with
+    ``training/robot_loo.yaml``). ``forward(..., scene=...)`` dispatches to the scene's model; the
+    crowd scenarios call it per scene.
+
+    Args:
+        planner: the :class:`~gsc_torch.models.HomotopyPlanner` every scene's model plans with.
+        checkpoints: scene name -> robot checkpoint (``{zara1: checkpoints/robot_loo_zara1.pt}``).
+        prior_count, collision, collision_penalty, condition_on_start: as
+            :class:`~gsc_torch.models.RobotIntentModel`.
+    """
+
+    per_scene = True
+
+    def __init__(
+        self,
+        planner: Any,
+        checkpoints: dict[str, str],
+        prior_count: float = 16.0,
+        collision: str = "prune",
+        collision_penalty: float = 5.0,
+        condition_on_start: bool = True,
+    ) -> None:
+        super().__init__()
+        from ..models import RobotIntentModel
+        from .intent import resolve_path
+
+        if not checkpoints:
+            raise ValueError("robot_model.init_args.checkpoints: give at least one scene -> robot checkpoint")
+        self.checkpoints = {str(k): str(v) for k, v in checkpoints.items()}
+        self.models = torch.nn.ModuleDict(
+            {
+                k: RobotIntentModel(
+                    planner, prior_count=prior_count, collision=collision,  # type: ignore[arg-type]
+                    collision_penalty=collision_penalty, condition_on_start=condition_on_start, checkpoint=resolve_path(v),
+                )
+                for k, v in self.checkpoints.items()
+            }
+        )
+
+    def forward(self, start: torch.Tensor, goal: torch.Tensor, obstacles: Any = None, radii: Any = None, *, scene: str | None = None,
+                **kwargs: Any) -> Any:
+        if scene is None or scene not in self.models:
+            raise ValueError(f"LeaveOneSceneOutRobotModel: no robot model for scene {scene!r}; it has {sorted(self.models)}")
+        return self.models[scene](start, goal, obstacles, radii, **kwargs)

@@ -125,3 +125,33 @@ def test_obstacle_and_destination_settings_are_checked_by_name(tmp_path):
     scen = _plaza_scenario(root, obstacles={"hall": [[1.0, 2.0, 0.3]]})
     with pytest.raises(ValueError, match=r"obstacles: \['hall'\] name no scene or log of this scenario; its scenes and logs: \['plaza'\]"):
         scen.setup(RunContext())
+
+
+def test_a_robot_model_per_scene_dispatches_to_the_scenes_fitted_values(tmp_path):
+    from gsc_torch.evaluation import ConstantTurnHumanModel, CrowdReplayScenario, LeaveOneSceneOutRobotModel, RunContext
+    from gsc_torch.models import HomotopyPlanner, RobotIntentModel
+
+    a, b = write_plaza(tmp_path / "a", walkers=30, seed=0), write_plaza(tmp_path / "b", walkers=30, seed=1)
+    logs = [{"path": str(r / "eth_ucy" / "processed" / "crowds_zara01.txt"), "format": "eth_ucy", "name": n,
+             "reader": {"seconds_per_frame": 0.04}} for r, n in ((a, "hall"), (b, "yard"))]
+    planner = HomotopyPlanner(horizon=12, dt=0.4, max_speed=1.8, num_candidates=8, iterations=10)
+    ck = {"hall": str(REPO / "checkpoints" / "robot_loo_zara1.pt"), "yard": str(REPO / "checkpoints" / "robot_loo_eth.pt")}
+    kw = dict(stride=6, max_episodes_per_scene=4)
+    loo = CrowdReplayScenario([], ConstantTurnHumanModel(), LeaveOneSceneOutRobotModel(planner, ck), logs=logs, **kw)
+    loo.setup(RunContext())
+    specs = loo.episodes()
+    got = loo.build(specs).robot
+    for scene, path in ck.items():
+        alone = CrowdReplayScenario([], ConstantTurnHumanModel(), RobotIntentModel(planner, checkpoint=path), logs=logs, **kw)
+        alone.setup(RunContext())
+        ref = alone.build(specs).robot
+        rows = torch.tensor([i for i, sp in enumerate(specs) if sp.info["scene"] == scene])
+        k = ref.num_components
+        live = torch.isfinite(ref.logits[rows])  # padded (-inf) components carry no mean
+        assert torch.equal(got.logits[rows, :k], ref.logits[rows]) and torch.equal(got.loc[rows, :k][live], ref.loc[rows][live])
+    other = RobotIntentModel(planner, checkpoint=ck["yard"])
+    assert not torch.equal(other.noise, RobotIntentModel(planner, checkpoint=ck["hall"]).noise)  # the two fits differ
+    with pytest.raises(ValueError, match=r"no robot model for scene 'yard'; it has \['hall'\]"):
+        half = CrowdReplayScenario([], ConstantTurnHumanModel(), LeaveOneSceneOutRobotModel(planner, {"hall": ck["hall"]}), logs=logs, **kw)
+        half.setup(RunContext())
+        half.build(half.episodes())

@@ -447,11 +447,13 @@ class CrowdReplayScenario(Scenario):
 
     def _plan(
         self, start: torch.Tensor, goal: torch.Tensor, forecast: torch.Tensor, history: torch.Tensor | None = None,
-        obstacles: torch.Tensor | None = None, radii: torch.Tensor | None = None,
+        obstacles: torch.Tensor | None = None, radii: torch.Tensor | None = None, scene: str | None = None,
     ) -> GaussianMixture:
         """The robot model's belief towards one goal per problem: the scene's static obstacles
         (``(B x N x 2)``, NaN rows = none; ``None``: no obstacles), the relevant crowd's forecast.
-        ``history (B x L x 2)``: the platform's past positions, for ``robot_speed = "operator"``."""
+        ``history (B x L x 2)``: the platform's past positions, for ``robot_speed = "operator"``;
+        ``scene``: passed to a per-scene robot model
+        (:class:`~gsc_torch.evaluation.LeaveOneSceneOutRobotModel`)."""
         T = forecast.shape[1]
         rel = self._relevant(start, goal, forecast)
         counts = rel.sum(-1)
@@ -463,12 +465,13 @@ class CrowdReplayScenario(Scenario):
             crowd = forecast[part].gather(2, col[:, None, :, None].expand(-1, T, -1, 2))
             ok = rel[part].gather(1, col)
             crowd = torch.where(ok[:, None, :, None], crowd, torch.full_like(crowd, float("nan")))
+            kw: dict[str, Any] = {"crowd": crowd} if scene is None else {"crowd": crowd, "scene": scene}
             with torch.no_grad():
                 if obstacles is None:
-                    out = self.robot_model(start[part], goal[part], start.new_zeros(len(part), 0, 2), None, crowd=crowd)
+                    out = self.robot_model(start[part], goal[part], start.new_zeros(len(part), 0, 2), None, **kw)
                 else:
                     assert radii is not None
-                    out = self.robot_model(start[part], goal[part], obstacles[part], radii[part], crowd=crowd)
+                    out = self.robot_model(start[part], goal[part], obstacles[part], radii[part], **kw)
             parts.append(self._check(out, "robot_model", start.dtype))
         robot = cat_mixtures(parts, torch.argsort(order))
         if self.robot_speed == "operator" and history is not None:
@@ -538,10 +541,19 @@ class CrowdReplayScenario(Scenario):
         rows = used.flatten().nonzero().flatten()  # (b, g) pairs to plan, batch-major
         b_of = rows // G
         obst, radii = self.scene_obstacles(specs, start.dtype)
-        part = self._plan(
-            start[b_of], goals.flatten(0, 1)[rows], forecast[b_of], history[b_of],
-            None if obst is None else obst[b_of], None if radii is None else radii[b_of],
-        )
+        groups: dict[str | None, list[int]] = {}
+        per_scene = bool(getattr(self.robot_model, "per_scene", False))  # a model per scene: plan each scene's rows apart
+        for i, b in enumerate(b_of.tolist()):
+            groups.setdefault(specs[b].info["scene"] if per_scene else None, []).append(i)
+        plans, order = [], []
+        for sc, idx_list in groups.items():
+            idx = b_of[torch.tensor(idx_list, dtype=torch.long)]
+            plans.append(self._plan(
+                start[idx], goals.flatten(0, 1)[rows[idx_list]], forecast[idx], history[idx],
+                None if obst is None else obst[idx], None if radii is None else radii[idx], scene=sc,
+            ))
+            order += idx_list
+        part = plans[0] if len(plans) == 1 else cat_mixtures(plans, torch.argsort(torch.tensor(order)))
         P, Dm = part.num_components, part.event_size
         logits = part.logits.new_full((B * G, P), float("-inf"))
         loc = part.loc.new_zeros(B * G, P, Dm)
