@@ -141,14 +141,17 @@ def test_a_robot_model_per_scene_dispatches_to_the_scenes_fitted_values(tmp_path
     loo.setup(RunContext())
     specs = loo.episodes()
     got = loo.build(specs).robot
-    for scene, path in ck.items():
-        alone = CrowdReplayScenario([], ConstantTurnHumanModel(), RobotIntentModel(planner, checkpoint=path), logs=logs, **kw)
+    for (scene, path), log in zip(ck.items(), logs):
+        # the scene alone with its own model: the same planning batch, so the same belief bit for bit
+        alone = CrowdReplayScenario([], ConstantTurnHumanModel(), RobotIntentModel(planner, checkpoint=path), logs=[log], **kw)
         alone.setup(RunContext())
-        ref = alone.build(specs).robot
+        mine = alone.episodes()
+        assert [sp.key for sp in mine] == [sp.key for sp in specs if sp.info["scene"] == scene]
+        ref = alone.build(mine).robot
         rows = torch.tensor([i for i, sp in enumerate(specs) if sp.info["scene"] == scene])
         k = ref.num_components
-        live = torch.isfinite(ref.logits[rows])  # padded (-inf) components carry no mean
-        assert torch.equal(got.logits[rows, :k], ref.logits[rows]) and torch.equal(got.loc[rows, :k][live], ref.loc[rows][live])
+        live = torch.isfinite(ref.logits)  # padded (-inf) components carry no mean
+        assert torch.equal(got.logits[rows, :k], ref.logits) and torch.equal(got.loc[rows, :k][live], ref.loc[live])
     other = RobotIntentModel(planner, checkpoint=ck["yard"])
     assert not torch.equal(other.noise, RobotIntentModel(planner, checkpoint=ck["hall"]).noise)  # the two fits differ
     with pytest.raises(ValueError, match=r"no robot model for scene 'yard'; it has \['hall'\]"):
