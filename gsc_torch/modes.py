@@ -125,7 +125,11 @@ def _terms(x: torch.Tensor, p: _Params) -> tuple[torch.Tensor, tuple[torch.Tenso
 
 def _step(x: torch.Tensor, p: _Params) -> torch.Tensor:
     """One mean-shift increment for ``x (... x S x C x n)``: ``A^{-1} Σ_k r_k Σ_k^{-1}(μ_k - x)``."""
-    lp, q = _terms(x, p)
+    return _step_terms(x, p, *_terms(x, p))
+
+
+def _step_terms(x: torch.Tensor, p: _Params, lp: torch.Tensor, q: tuple[torch.Tensor, ...]) -> torch.Tensor:
+    """:func:`_step` from the terms :func:`_terms` gave at ``x``."""
     r = _softmax(lp).unsqueeze(-1)  # ... S K 1
     if p.m1 is not None:
         assert p.p11 is not None and p.p12 is not None and p.p22 is not None
@@ -256,10 +260,12 @@ def _mode_search(
 def _advance(x: torch.Tensor, p: _Params, beta: torch.Tensor, late: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """One iteration's increment (taken), the mean-shift increment (the stopping rule reads it)
     and the next ``beta``; ``late`` (past ``_NEWTON_AFTER`` iterations): :func:`_stretch`."""
-    plain = _step(x, p)
     if not late:
+        plain = _step(x, p)
         return plain, plain, beta
-    step, beta = _stretch(x, plain, p, beta)
+    lp, q = _terms(x, p)
+    plain = _step_terms(x, p, lp, q)
+    step, beta = _stretch(x, plain, p, beta, logsumexp(lp))
     return step, plain, beta
 
 
@@ -308,14 +314,17 @@ def _masked_while(x: torch.Tensor, p: _Params, max_iter: int, tol: float) -> tup
     return x, counts
 
 
-def _stretch(x: torch.Tensor, step: torch.Tensor, p: _Params, beta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def _stretch(
+    x: torch.Tensor, step: torch.Tensor, p: _Params, beta: torch.Tensor, lse: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """The mean-shift ``step`` of points ``x (N x 1 x C x n)`` that it approaches slowly, stretched
     by ``beta (N x 1 x 1 x 1)`` where that climbs (``log p(x + beta step) >= log p(x)``), and the
     next ``beta``: doubled while the stretched steps climb (up to 1024), else back to 1 and the
     plain step (mean-shift always climbs). Linear convergence with rate ``ρ`` speeds up to
-    ``|1 - beta (1 - ρ)|``; a point crawling away from a saddle doubles its pace."""
+    ``|1 - beta (1 - ρ)|``; a point crawling away from a saddle doubles its pace. ``lse``: the
+    logsumexp of the terms at ``x`` (``log p(x)`` up to a constant)."""
     cand = beta * step
-    climbs = (_log_prob(x + cand, p) >= _log_prob(x, p)).reshape(beta.shape)
+    climbs = (logsumexp(_terms(x + cand, p)[0]) >= lse).reshape(beta.shape)
     beta = torch.where(climbs, (2.0 * beta).clamp_max(1024.0), torch.ones_like(beta))
     return torch.where(climbs, cand, step), beta
 
