@@ -14,13 +14,7 @@ scenarios:
         class_path: gsc_torch.evaluation.HumanCheckpoint
         init_args: {path: checkpoints/human_loo_zara1.pt}
       robot_speed: operator
-      robot_model:
-        class_path: gsc_torch.models.RobotIntentModel
-        init_args:
-          noise: 0.0025  # (5 cm)^2 white noise: the smooth RBF prior alone is near singular
-          planner:
-            class_path: gsc_torch.models.HomotopyPlanner
-            init_args: {horizon: 12, dt: 0.4, max_speed: 1.8, num_candidates: 16, iterations: 30}
+      robot_model: common/robot_loo.yaml   # each scene: the values fitted without it
 arbiters:
   gsc:
     class_path: gsc_torch.GSCArbiter

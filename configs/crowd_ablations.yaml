@@ -16,23 +16,9 @@ scenarios:
       max_episodes_per_scene: 600
       crowd_forecast: constant_velocity
       robot_goal: destinations
-      human_model:   # out of sample everywhere: each scene gets the model trained without it
-        class_path: gsc_torch.evaluation.LeaveOneSceneOutHumanModel
-        init_args:
-          paths:
-            eth: checkpoints/human_loo_eth.pt
-            hotel: checkpoints/human_loo_hotel.pt
-            univ: checkpoints/human_loo_univ.pt
-            zara1: checkpoints/human_loo_zara1.pt
-            zara2: checkpoints/human_loo_zara2.pt
+      human_model: common/human_loo.yaml   # each scene: the model trained without it
       robot_speed: operator
-      robot_model:
-        class_path: gsc_torch.models.RobotIntentModel
-        init_args:
-          noise: 0.0025  # (5 cm)^2 white noise: the smooth RBF prior alone is near singular
-          planner:
-            class_path: gsc_torch.models.HomotopyPlanner
-            init_args: {horizon: 12, dt: 0.4, max_speed: 1.8, num_candidates: 16, iterations: 30}
+      robot_model: common/robot_loo.yaml   # each scene: the values fitted without it
   - class_path: gsc_torch.evaluation.CrowdReplayScenario
     init_args:
       name: goal_destination_known
@@ -41,23 +27,9 @@ scenarios:
       max_episodes_per_scene: 600
       crowd_forecast: constant_velocity
       robot_goal: destination_known
-      human_model:   # out of sample everywhere: each scene gets the model trained without it
-        class_path: gsc_torch.evaluation.LeaveOneSceneOutHumanModel
-        init_args:
-          paths:
-            eth: checkpoints/human_loo_eth.pt
-            hotel: checkpoints/human_loo_hotel.pt
-            univ: checkpoints/human_loo_univ.pt
-            zara1: checkpoints/human_loo_zara1.pt
-            zara2: checkpoints/human_loo_zara2.pt
+      human_model: common/human_loo.yaml   # each scene: the model trained without it
       robot_speed: operator
-      robot_model:
-        class_path: gsc_torch.models.RobotIntentModel
-        init_args:
-          noise: 0.0025  # (5 cm)^2 white noise: the smooth RBF prior alone is near singular
-          planner:
-            class_path: gsc_torch.models.HomotopyPlanner
-            init_args: {horizon: 12, dt: 0.4, max_speed: 1.8, num_candidates: 16, iterations: 30}
+      robot_model: common/robot_loo.yaml   # each scene: the values fitted without it
   - class_path: gsc_torch.evaluation.CrowdReplayScenario
     init_args:
       name: goal_constant_velocity
@@ -66,23 +38,9 @@ scenarios:
       max_episodes_per_scene: 600
       crowd_forecast: constant_velocity
       robot_goal: constant_velocity
-      human_model:   # out of sample everywhere: each scene gets the model trained without it
-        class_path: gsc_torch.evaluation.LeaveOneSceneOutHumanModel
-        init_args:
-          paths:
-            eth: checkpoints/human_loo_eth.pt
-            hotel: checkpoints/human_loo_hotel.pt
-            univ: checkpoints/human_loo_univ.pt
-            zara1: checkpoints/human_loo_zara1.pt
-            zara2: checkpoints/human_loo_zara2.pt
+      human_model: common/human_loo.yaml   # each scene: the model trained without it
       robot_speed: operator
-      robot_model:
-        class_path: gsc_torch.models.RobotIntentModel
-        init_args:
-          noise: 0.0025  # (5 cm)^2 white noise: the smooth RBF prior alone is near singular
-          planner:
-            class_path: gsc_torch.models.HomotopyPlanner
-            init_args: {horizon: 12, dt: 0.4, max_speed: 1.8, num_candidates: 16, iterations: 30}
+      robot_model: common/robot_loo.yaml   # each scene: the values fitted without it
   - class_path: gsc_torch.evaluation.CrowdReplayScenario
     init_args:
       name: goal_recorded_future
@@ -91,23 +49,9 @@ scenarios:
       max_episodes_per_scene: 600
       crowd_forecast: constant_velocity
       robot_goal: recorded_future
-      human_model:   # out of sample everywhere: each scene gets the model trained without it
-        class_path: gsc_torch.evaluation.LeaveOneSceneOutHumanModel
-        init_args:
-          paths:
-            eth: checkpoints/human_loo_eth.pt
-            hotel: checkpoints/human_loo_hotel.pt
-            univ: checkpoints/human_loo_univ.pt
-            zara1: checkpoints/human_loo_zara1.pt
-            zara2: checkpoints/human_loo_zara2.pt
+      human_model: common/human_loo.yaml   # each scene: the model trained without it
       robot_speed: operator
-      robot_model:
-        class_path: gsc_torch.models.RobotIntentModel
-        init_args:
-          noise: 0.0025  # (5 cm)^2 white noise: the smooth RBF prior alone is near singular
-          planner:
-            class_path: gsc_torch.models.HomotopyPlanner
-            init_args: {horizon: 12, dt: 0.4, max_speed: 1.8, num_candidates: 16, iterations: 30}
+      robot_model: common/robot_loo.yaml   # each scene: the values fitted without it
   - class_path: gsc_torch.evaluation.CrowdReplayScenario
     init_args:
       name: goal_crowd_oracle
@@ -116,23 +60,9 @@ scenarios:
       max_episodes_per_scene: 600
       crowd_forecast: recorded
       robot_goal: destinations
-      human_model:   # out of sample everywhere: each scene gets the model trained without it
-        class_path: gsc_torch.evaluation.LeaveOneSceneOutHumanModel
-        init_args:
-          paths:
-            eth: checkpoints/human_loo_eth.pt
-            hotel: checkpoints/human_loo_hotel.pt
-            univ: checkpoints/human_loo_univ.pt
-            zara1: checkpoints/human_loo_zara1.pt
-            zara2: checkpoints/human_loo_zara2.pt
+      human_model: common/human_loo.yaml   # each scene: the model trained without it
       robot_speed: operator
-      robot_model:
-        class_path: gsc_torch.models.RobotIntentModel
-        init_args:
-          noise: 0.0025  # (5 cm)^2 white noise: the smooth RBF prior alone is near singular
-          planner:
-            class_path: gsc_torch.models.HomotopyPlanner
-            init_args: {horizon: 12, dt: 0.4, max_speed: 1.8, num_candidates: 16, iterations: 30}
+      robot_model: common/robot_loo.yaml   # each scene: the values fitted without it
 arbiters:
   gsc:
     class_path: gsc_torch.GSCArbiter

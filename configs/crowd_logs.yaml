@@ -21,10 +21,10 @@ scenarios:
         class_path: gsc_torch.evaluation.HumanCheckpoint
         init_args: {path: runs/human_logs/human_model.pt}
       robot_speed: operator
-      robot_model:
+      robot_model:   # the values fitted on recorded walkers; for your own logs: checkpoints/robot_eth_ucy.pt
         class_path: gsc_torch.models.RobotIntentModel
         init_args:
-          noise: 0.0025  # (5 cm)^2 white noise: the smooth RBF prior alone is near singular
+          checkpoint: checkpoints/robot_loo_zara1.pt   # the stand-in log is zara1: the fit without it
           planner:
             class_path: gsc_torch.models.HomotopyPlanner
             init_args: {horizon: 12, dt: 0.4, max_speed: 1.8, num_candidates: 16, iterations: 30}

@@ -19,23 +19,9 @@ scenarios:
       stride: 4
       max_episodes_per_scene: 40
       robot_goal: destinations
-      human_model:   # out of sample everywhere: each scene gets the model trained without it
-        class_path: gsc_torch.evaluation.LeaveOneSceneOutHumanModel
-        init_args:
-          paths:
-            eth: checkpoints/human_loo_eth.pt
-            hotel: checkpoints/human_loo_hotel.pt
-            univ: checkpoints/human_loo_univ.pt
-            zara1: checkpoints/human_loo_zara1.pt
-            zara2: checkpoints/human_loo_zara2.pt
+      human_model: common/human_loo.yaml   # each scene: the model trained without it
       robot_speed: operator
-      robot_model:
-        class_path: gsc_torch.models.RobotIntentModel
-        init_args:
-          noise: 0.0025  # (5 cm)^2 white noise: the smooth RBF prior alone is near singular
-          planner:
-            class_path: gsc_torch.models.HomotopyPlanner
-            init_args: {horizon: 12, dt: 0.4, max_speed: 1.8, num_candidates: 16, iterations: 30}
+      robot_model: common/robot_loo.yaml   # each scene: the values fitted without it
 arbiters:
   gsc:
     class_path: gsc_torch.GSCArbiter

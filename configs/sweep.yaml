@@ -14,23 +14,9 @@ scenarios:
       stride: 4
       max_episodes_per_scene: 300
       robot_goal: destinations
-      human_model:   # out of sample everywhere: each scene gets the model trained without it
-        class_path: gsc_torch.evaluation.LeaveOneSceneOutHumanModel
-        init_args:
-          paths:
-            eth: checkpoints/human_loo_eth.pt
-            hotel: checkpoints/human_loo_hotel.pt
-            univ: checkpoints/human_loo_univ.pt
-            zara1: checkpoints/human_loo_zara1.pt
-            zara2: checkpoints/human_loo_zara2.pt
+      human_model: common/human_loo.yaml   # each scene: the model trained without it
       robot_speed: operator
-      robot_model:
-        class_path: gsc_torch.models.RobotIntentModel
-        init_args:
-          noise: 0.0025  # (5 cm)^2 white noise: the smooth RBF prior alone is near singular
-          planner:
-            class_path: gsc_torch.models.HomotopyPlanner
-            init_args: {horizon: 12, dt: 0.4, max_speed: 1.8, num_candidates: 16, iterations: 30}
+      robot_model: common/robot_loo.yaml   # each scene: the values fitted without it
   - class_path: gsc_torch.evaluation.CrowdReplayScenario
     init_args:
       name: goal_noise_0.0
@@ -39,23 +25,9 @@ scenarios:
       max_episodes_per_scene: 300
       robot_goal: destination_known
       goal_noise: 0.0
-      human_model:   # out of sample everywhere: each scene gets the model trained without it
-        class_path: gsc_torch.evaluation.LeaveOneSceneOutHumanModel
-        init_args:
-          paths:
-            eth: checkpoints/human_loo_eth.pt
-            hotel: checkpoints/human_loo_hotel.pt
-            univ: checkpoints/human_loo_univ.pt
-            zara1: checkpoints/human_loo_zara1.pt
-            zara2: checkpoints/human_loo_zara2.pt
+      human_model: common/human_loo.yaml   # each scene: the model trained without it
       robot_speed: operator
-      robot_model:
-        class_path: gsc_torch.models.RobotIntentModel
-        init_args:
-          noise: 0.0025  # (5 cm)^2 white noise: the smooth RBF prior alone is near singular
-          planner:
-            class_path: gsc_torch.models.HomotopyPlanner
-            init_args: {horizon: 12, dt: 0.4, max_speed: 1.8, num_candidates: 16, iterations: 30}
+      robot_model: common/robot_loo.yaml   # each scene: the values fitted without it
   - class_path: gsc_torch.evaluation.CrowdReplayScenario
     init_args:
       name: goal_noise_0.5
@@ -64,23 +36,9 @@ scenarios:
       max_episodes_per_scene: 300
       robot_goal: destination_known
       goal_noise: 0.5
-      human_model:   # out of sample everywhere: each scene gets the model trained without it
-        class_path: gsc_torch.evaluation.LeaveOneSceneOutHumanModel
-        init_args:
-          paths:
-            eth: checkpoints/human_loo_eth.pt
-            hotel: checkpoints/human_loo_hotel.pt
-            univ: checkpoints/human_loo_univ.pt
-            zara1: checkpoints/human_loo_zara1.pt
-            zara2: checkpoints/human_loo_zara2.pt
+      human_model: common/human_loo.yaml   # each scene: the model trained without it
       robot_speed: operator
-      robot_model:
-        class_path: gsc_torch.models.RobotIntentModel
-        init_args:
-          noise: 0.0025  # (5 cm)^2 white noise: the smooth RBF prior alone is near singular
-          planner:
-            class_path: gsc_torch.models.HomotopyPlanner
-            init_args: {horizon: 12, dt: 0.4, max_speed: 1.8, num_candidates: 16, iterations: 30}
+      robot_model: common/robot_loo.yaml   # each scene: the values fitted without it
   - class_path: gsc_torch.evaluation.CrowdReplayScenario
     init_args:
       name: goal_noise_1.0
@@ -89,23 +47,9 @@ scenarios:
       max_episodes_per_scene: 300
       robot_goal: destination_known
       goal_noise: 1.0
-      human_model:   # out of sample everywhere: each scene gets the model trained without it
-        class_path: gsc_torch.evaluation.LeaveOneSceneOutHumanModel
-        init_args:
-          paths:
-            eth: checkpoints/human_loo_eth.pt
-            hotel: checkpoints/human_loo_hotel.pt
-            univ: checkpoints/human_loo_univ.pt
-            zara1: checkpoints/human_loo_zara1.pt
-            zara2: checkpoints/human_loo_zara2.pt
+      human_model: common/human_loo.yaml   # each scene: the model trained without it
       robot_speed: operator
-      robot_model:
-        class_path: gsc_torch.models.RobotIntentModel
-        init_args:
-          noise: 0.0025  # (5 cm)^2 white noise: the smooth RBF prior alone is near singular
-          planner:
-            class_path: gsc_torch.models.HomotopyPlanner
-            init_args: {horizon: 12, dt: 0.4, max_speed: 1.8, num_candidates: 16, iterations: 30}
+      robot_model: common/robot_loo.yaml   # each scene: the values fitted without it
   - class_path: gsc_torch.evaluation.CrowdReplayScenario
     init_args:
       name: goal_noise_2.0
@@ -114,23 +58,9 @@ scenarios:
       max_episodes_per_scene: 300
       robot_goal: destination_known
       goal_noise: 2.0
-      human_model:   # out of sample everywhere: each scene gets the model trained without it
-        class_path: gsc_torch.evaluation.LeaveOneSceneOutHumanModel
-        init_args:
-          paths:
-            eth: checkpoints/human_loo_eth.pt
-            hotel: checkpoints/human_loo_hotel.pt
-            univ: checkpoints/human_loo_univ.pt
-            zara1: checkpoints/human_loo_zara1.pt
-            zara2: checkpoints/human_loo_zara2.pt
+      human_model: common/human_loo.yaml   # each scene: the model trained without it
       robot_speed: operator
-      robot_model:
-        class_path: gsc_torch.models.RobotIntentModel
-        init_args:
-          noise: 0.0025  # (5 cm)^2 white noise: the smooth RBF prior alone is near singular
-          planner:
-            class_path: gsc_torch.models.HomotopyPlanner
-            init_args: {horizon: 12, dt: 0.4, max_speed: 1.8, num_candidates: 16, iterations: 30}
+      robot_model: common/robot_loo.yaml   # each scene: the values fitted without it
 arbiters:
   gsc:   # the default agreement level, 1e-4
     class_path: gsc_torch.GSCArbiter
