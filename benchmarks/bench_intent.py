@@ -23,6 +23,9 @@ Usage::
 
     GSC_DATA_ROOT=/path/to/data python benchmarks/bench_intent.py
     python benchmarks/bench_intent.py --data-root /path/to/data --scenes eth hotel
+
+With eth among the scenes, the eth split's model and Kalman filter are also scored on every window
+of ``processed/biwi_eth.txt`` (the file the published ETH/UCY tables use), printed below the table.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ import statistics
 import sys
 import time
 import warnings
+from pathlib import Path
 
 import torch
 
@@ -64,6 +68,15 @@ def constant_velocity_scores(obs: torch.Tensor, fut: torch.Tensor) -> dict[str, 
 
     e = (constant_velocity(obs, fut.shape[1]) - fut).norm(dim=-1)
     return {"ade": e.mean(-1), "fde": e[:, -1], "min_ade": e.mean(-1), "min_fde": e[:, -1]}
+
+
+def biwi_eth_windows(root, obs_len: int, horizon: int, dt: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Every window of ``eth_ucy/processed/biwi_eth.txt`` read at 0.4 s per row (as published tables do)."""
+    from gsc_torch.data import extract_windows, read_eth_ucy
+
+    rec = read_eth_ucy(Path(root) / "eth_ucy" / "processed" / "biwi_eth.txt", seconds_per_frame=0.04, name="eth/biwi_eth")
+    w = extract_windows(rec, obs_len, horizon, dt)
+    return w.obs.to(torch.float64), w.fut.to(torch.float64)
 
 
 def goal_inference(model, dm, scene: str, root) -> dict[str, float]:
@@ -151,6 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: leave the default)")
     p.add_argument("--plot", default="runs/bench_intent/reliability.png", help="reliability diagram PNG ('' = none)")
     p.add_argument("--goals", action="store_true", help="also run goal inference on eth and hotel")
+    p.add_argument("--no-biwi", action="store_true", help="skip eth on processed/biwi_eth.txt (reported beside eth = obsmat)")
     args = p.parse_args(argv)
     _quiet()
     if args.threads:
@@ -172,6 +186,7 @@ def main(argv: list[str] | None = None) -> int:
     table: dict[str, dict[str, dict[str, float]]] = {}
     pooled: dict[str, list[torch.Tensor]] = {}
     goal_rows, model, kf_params = {}, None, {}
+    biwi: dict[str, dict[str, float]] | None = None
     for scene in args.scenes:
         dm = TrajectoryDataModule(test_scene=scene, data_root=str(root))
         dm.setup("fit")
@@ -193,6 +208,13 @@ def main(argv: list[str] | None = None) -> int:
         }
         for name, s_ in (("model mixture", sm["mix_level"]), ("model ML comp.", sm["ml_level"]), ("Kalman filter", sk["ml_level"])):
             pooled.setdefault(name, []).append(s_.reshape(-1))
+        if scene == "eth" and not args.no_biwi:  # the published tables' file, same model and filter
+            obs_b, fut_b = biwi_eth_windows(root, dm.obs_len, dm.horizon, dm.dt)
+            biwi = {
+                "model": {**summarise_scores(evaluate(model, obs_b, fut_b)), "n": len(obs_b)},
+                "kalman": summarise_scores(evaluate(kf, obs_b, fut_b)),
+                "cv": summarise_scores(constant_velocity_scores(obs_b, fut_b)),
+            }
         if args.goals and scene in ("eth", "hotel"):
             goal_rows[scene] = goal_inference(model, dm, scene, root)
         print(f"... {scene}: {len(dm.train)} training windows, model {secs:.1f} s, Kalman filter {kf_secs:.1f} s", file=sys.stderr, flush=True)
@@ -214,6 +236,11 @@ def main(argv: list[str] | None = None) -> int:
             keys = set.intersection(*(set(r[key]) for r in table.values()))
             avg = {k: sum(r[key][k] for r in table.values()) / len(table) for k in keys}
             print(_row(f"avg {label}", avg))
+    if biwi is not None:
+        print("-" * len(head))
+        print("eth with processed/biwi_eth.txt (the file published ETH/UCY tables use; it runs ~1.67x too fast), eth split's model:")
+        for key, label in names.items():
+            print(_row(f"biwi {label}" if key == "model" else f"  {label}", biwi[key]))
     print("\nKalman filter noise fitted per split (q m^2/s^3, r m^2): " + ", ".join(f"{s} {q:.4f}/{r:.2e}" for s, (q, r) in kf_params.items()))
     print("model training s per split: " + ", ".join(f"{s} {r['model']['train_s']:.1f}" for s, r in table.items()))
     if args.plot:
