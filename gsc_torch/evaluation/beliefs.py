@@ -28,6 +28,8 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
+from ..models.planner import HomotopyPlanner
+
 __all__ = [
     "DestinationPrior",
     "learn_destinations",
@@ -233,7 +235,7 @@ class LeaveOneSceneOutRobotModel(torch.nn.Module):
 
     def __init__(
         self,
-        planner: Any,
+        planner: HomotopyPlanner,
         checkpoints: dict[str, str],
         prior_count: float = 16.0,
         collision: str = "prune",

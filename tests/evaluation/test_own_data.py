@@ -66,6 +66,7 @@ def test_readme_own_data_walkthrough(tmp_path, monkeypatch, capsys):
     sc = cfg["scenarios"][0]["init_args"]
     assert sc["human_model"]["init_args"]["path"] == "runs/human_logs/human_model.pt"
     sc["logs"][0]["path"] = "lab/day1.csv"
+    sc["robot_model"]["init_args"]["checkpoint"] = str(REPO / sc["robot_model"]["init_args"]["checkpoint"])  # run from tmp_path
     sc["max_episodes_per_scene"] = 12
     cfg.update(progress=False, plots=False)
     (tmp_path / "eval.yaml").write_text(yaml.safe_dump(cfg))
