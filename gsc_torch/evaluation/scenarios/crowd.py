@@ -236,9 +236,9 @@ class CrowdReplayScenario(Scenario):
         check_numbers(positive=dict(max_gap=max_gap))
         self.max_gap = max_gap
         self.obstacle_map = {k: _points(v, f"obstacles[{k!r}]", 3) for k, v in (obstacles or {}).items()}
-        for k, v in self.obstacle_map.items():
-            if bool((v[:, 2] <= 0).any()):
-                raise ValueError(f"obstacles[{k!r}]: every radius must be > 0 m, got {v[:, 2].tolist()}")
+        for k, pts in self.obstacle_map.items():
+            if bool((pts[:, 2] <= 0).any()):
+                raise ValueError(f"obstacles[{k!r}]: every radius must be > 0 m, got {pts[:, 2].tolist()}")
         self.known_destinations = {k: _points(v, f"destinations[{k!r}]", 2) for k, v in (destinations or {}).items()}
         self.scenes = list(scenes)
         self.human_model, self.robot_model = human_model, robot_model
@@ -545,15 +545,15 @@ class CrowdReplayScenario(Scenario):
         per_scene = bool(getattr(self.robot_model, "per_scene", False))  # a model per scene: plan each scene's rows apart
         for i, b in enumerate(b_of.tolist()):
             groups.setdefault(specs[b].info["scene"] if per_scene else None, []).append(i)
-        plans, order = [], []
+        plans, plan_order = [], []
         for sc, idx_list in groups.items():
             idx = b_of[torch.tensor(idx_list, dtype=torch.long)]
             plans.append(self._plan(
                 start[idx], goals.flatten(0, 1)[rows[idx_list]], forecast[idx], history[idx],
                 None if obst is None else obst[idx], None if radii is None else radii[idx], scene=sc,
             ))
-            order += idx_list
-        part = plans[0] if len(plans) == 1 else cat_mixtures(plans, torch.argsort(torch.tensor(order)))
+            plan_order += idx_list
+        part = plans[0] if len(plans) == 1 else cat_mixtures(plans, torch.argsort(torch.tensor(plan_order)))
         P, Dm = part.num_components, part.event_size
         logits = part.logits.new_full((B * G, P), float("-inf"))
         loc = part.loc.new_zeros(B * G, P, Dm)
