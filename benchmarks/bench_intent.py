@@ -180,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from gsc_torch.evaluation.calibration import reliability_curve, summarise_scores
     from gsc_torch.models import KalmanFilterCV
-    from gsc_torch.training import TrajectoryDataModule, fit_human_model
+    from gsc_torch.training import TrajectoryDataModule, train_human_model
 
     t_start = time.perf_counter()
     table: dict[str, dict[str, dict[str, float]]] = {}
@@ -190,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
     for scene in args.scenes:
         dm = TrajectoryDataModule(test_scene=scene, data_root=str(root))
         dm.setup("fit")
-        model, secs = fit_human_model(
+        model, secs = train_human_model(
             dm, max_epochs=args.max_epochs, lbfgs_max_iter=args.lbfgs_max_iter, trainer_kwargs=dict(enable_progress_bar=False)
         )
         sm = evaluate(model, dm.test.obs, dm.test.fut)

@@ -1,7 +1,7 @@
 """Checkpoints from Lightning runs: export the plain human-model file and its card at the end of ``fit``.
 
 The file format and the loaders live in :mod:`gsc_torch.models.human_checkpoint` (plain torch,
-no Lightning needed to load); this module re-exports them and adds :class:`ExportHumanModel`,
+no Lightning needed to load); this module adds :class:`ExportHumanModel`,
 the callback that writes ``human_model.pt`` into the run directory (or a given path) when a fit
 ends, on rank 0 only, atomically, and beside it the generated model card ``human_model.md``
 (:mod:`gsc_torch.training.card`: the data, the split, held-out metrics beside constant
@@ -19,26 +19,9 @@ import lightning.pytorch as pl
 from lightning.pytorch.utilities.rank_zero import rank_zero_info
 
 from ..io import atomic_write
-from ..models.human_checkpoint import (
-    FORMAT,
-    VERSION,
-    CheckpointError,
-    checkpoint_dict,
-    load_checkpoint,
-    model_from_dict,
-    save_checkpoint,
-)
+from ..models.human_checkpoint import save_checkpoint
 
-__all__ = [
-    "ExportHumanModel",
-    "CheckpointError",
-    "save_checkpoint",
-    "load_checkpoint",
-    "checkpoint_dict",
-    "model_from_dict",
-    "FORMAT",
-    "VERSION",
-]
+__all__ = ["ExportHumanModel"]
 
 
 class ExportHumanModel(pl.Callback):

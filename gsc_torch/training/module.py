@@ -25,7 +25,7 @@ import torch
 from ..mixture import GaussianMixture
 from ..models.human import HumanIntentModel, TrainingStatistics, fit_base_noise, init_modes, mixture_nll, precompute
 
-__all__ = ["HumanIntentLightningModule", "mixture_metrics", "constant_velocity", "fit_human_model"]
+__all__ = ["HumanIntentLightningModule", "mixture_metrics", "constant_velocity", "train_human_model"]
 
 
 def constant_velocity(obs: torch.Tensor, horizon: int) -> torch.Tensor:
@@ -205,7 +205,7 @@ class HumanIntentLightningModule(pl.LightningModule):
         return [ExportHumanModel()]
 
 
-def fit_human_model(
+def train_human_model(
     datamodule: Any,
     max_epochs: int = 4,
     trainer_kwargs: dict[str, Any] | None = None,

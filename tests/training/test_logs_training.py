@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from gsc_torch.data import LogSpec, RecordingWarning, find_data_root, load_scene
-from gsc_torch.training import TrajectoryDataModule, fit_human_model
+from gsc_torch.training import TrajectoryDataModule, train_human_model
 
 from ..conversions import as_trajnetpp, zara_as_lab_csv
 
@@ -79,8 +79,8 @@ def test_a_converted_recording_trains_on_the_native_windows_and_fits_the_native_
     assert torch.allclose(mine.train.fut, native.train.fut, atol=1e-6, rtol=0)
     assert torch.allclose(mine.train.track_end, native.train.track_end, atol=1e-6, rtol=0)
     kw = dict(max_epochs=1, lbfgs_max_iter=15, kmeans_restarts=1)
-    m_native, _ = fit_human_model(native, **kw)
-    m_mine, _ = fit_human_model(mine, **kw)
+    m_native, _ = train_human_model(native, **kw)
+    m_mine, _ = train_human_model(mine, **kw)
     sa, sb = m_native.state_dict(), m_mine.state_dict()
     assert sa.keys() == sb.keys()
     for k in sa:

@@ -17,9 +17,9 @@ from gsc_torch.training import (
     ExportHumanModel,
     HumanIntentLightningModule,
     TrajectoryDataModule,
-    fit_human_model,
     main,
     mixture_metrics,
+    train_human_model,
 )
 
 # Lightning 2.6 builds torch pytree LeafSpec objects, which torch 2.13 deprecates (FutureWarning).
@@ -43,13 +43,13 @@ def _plain_argv(monkeypatch: pytest.MonkeyPatch) -> None:
 
 def test_synthetic_fit_in_process_and_export(tmp_path: Path) -> None:
     dm = TrajectoryDataModule(source="synthetic", synthetic_size=1200, test_scene=None)
-    model, seconds = fit_human_model(dm, max_epochs=2, trainer_kwargs=QUIET)
+    model, seconds = train_human_model(dm, max_epochs=2, trainer_kwargs=QUIET)
     hp = model.hyperparameters()
     assert all(bool(torch.isfinite(v).all()) for v in hp.values())
     assert bool((hp["kick_a"] > 0).all()) and bool((hp["kick_b"] > 0).all()) and bool(model.fitted)
     assert model.scene_goals == {}  # goal modes are off by default (num_goals=0)
     goals_dm = TrajectoryDataModule(source="synthetic", synthetic_size=600, test_scene=None)
-    with_goals, _ = fit_human_model(goals_dm, max_epochs=1, trainer_kwargs=QUIET, num_goals=4, lbfgs_max_iter=5)
+    with_goals, _ = train_human_model(goals_dm, max_epochs=1, trainer_kwargs=QUIET, num_goals=4, lbfgs_max_iter=5)
     assert "synthetic" in with_goals.scene_goals and 0 < float(with_goals.goal_rate) < 1 and float(with_goals.kappa) > 0
     # the export callback writes the plain checkpoint at the end of fit
     import lightning.pytorch as pl
@@ -153,7 +153,7 @@ def test_module_wraps_the_model_and_keeps_only_training_settings() -> None:
     assert module.model is model
     assert dict(module.hparams) == {"num_goals": 0, "goal_radius": 2.0, "lbfgs_max_iter": 7, "kmeans_restarts": 3, "seed": 0}
     dm = TrajectoryDataModule(source="synthetic", synthetic_size=300, test_scene=None, horizon=10)
-    fitted, _ = fit_human_model(dm, max_epochs=1, trainer_kwargs=QUIET, num_modes=3, lbfgs_max_iter=3)
+    fitted, _ = train_human_model(dm, max_epochs=1, trainer_kwargs=QUIET, num_modes=3, lbfgs_max_iter=3)
     assert fitted.num_modes == 3 and fitted.horizon == 10  # model arguments by name, horizon from the data
 
 
@@ -257,7 +257,7 @@ def test_real_data_tiny_split_beats_the_kalman_filter() -> None:
     from gsc_torch.models import KalmanFilterCV
 
     dm = TrajectoryDataModule(test_scene="univ", max_train_windows=4000, max_eval_windows=8000)
-    model, seconds = fit_human_model(dm, max_epochs=1, trainer_kwargs=QUIET, lbfgs_max_iter=30)
+    model, seconds = train_human_model(dm, max_epochs=1, trainer_kwargs=QUIET, lbfgs_max_iter=30)
     assert dm.test is not None and dm.train is not None
     kf = KalmanFilterCV(dt=dm.dt)
     kf.fit(dm.train.obs, dm.train.fut)
