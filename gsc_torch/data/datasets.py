@@ -83,19 +83,14 @@ def find_data_root(explicit: str | os.PathLike[str] | None = None) -> Path | Non
 def data_root(explicit: str | os.PathLike[str] | None = None) -> Path:
     """The folder holding ``eth_ucy/``.
 
-    Parameters
-    ----------
-    explicit : str or os.PathLike, optional
-        Use this folder; otherwise the ``GSC_DATA_ROOT`` environment variable.
+    Args:
+        explicit: use this folder; otherwise the ``GSC_DATA_ROOT`` environment variable.
 
-    Returns
-    -------
-    pathlib.Path
+    Returns:
+        the folder, with ``~`` expanded.
 
-    Raises
-    ------
-    FileNotFoundError
-        If neither is given, or the folder has no ``eth_ucy/`` subfolder.
+    Raises:
+        FileNotFoundError: neither is given, or the folder has no ``eth_ucy/`` subfolder.
     """
     if explicit is not None:
         root, how = Path(explicit), "the given data root"
@@ -164,16 +159,12 @@ def load_scene(scene: str, root: str | os.PathLike[str] | None = None) -> list[R
 def leave_one_out(test_scene: str, include_extras: bool = True) -> tuple[list[str], list[str]]:
     """Train and test scene names of the leave-one-scene-out protocol.
 
-    Parameters
-    ----------
-    test_scene : str
-        One of :data:`TEST_SCENES`.
-    include_extras : bool
-        Add ``zara3`` and ``uni_examples`` to the training scenes.
+    Args:
+        test_scene: one of :data:`TEST_SCENES`.
+        include_extras: add ``zara3`` and ``uni_examples`` to the training scenes.
 
-    Returns
-    -------
-    (train_scenes, test_scenes) : tuple of list of str
+    Returns:
+        ``(train_scenes, test_scenes)``, two lists of scene names.
     """
     if test_scene not in TEST_SCENES:
         raise ValueError(f"test scene must be one of {list(TEST_SCENES)}, got {test_scene!r}")
@@ -206,22 +197,17 @@ def _read_float_table(path: Path, ncols: int) -> np.ndarray:
 def load_destinations(scene: str, root: str | os.PathLike[str] | None = None) -> np.ndarray:
     """The recorders' assumed destinations of a scene, ``destinations.txt``.
 
-    Parameters
-    ----------
-    scene : {"eth", "hotel"}
-    root : str or os.PathLike, optional
-
-    Returns
-    -------
-    np.ndarray
-        ``[G, 2]`` world positions (x, y) in metres, as written in the file.
-
-    Notes
-    -----
     ``eth`` lists 4 destinations near the edges of the walked area. ``hotel`` lists 24 rows that
     do not look like destinations of that scene: two have coordinates of about 1e5 m and the others
     lie outside the area the pedestrians walk in (x about -8.5 .. -5.6 m, against -3.3 .. 4.4 m
     for the tracks); check them before use.
+
+    Args:
+        scene: ``"eth"`` or ``"hotel"``.
+        root: data root; default from ``GSC_DATA_ROOT``.
+
+    Returns:
+        ``(G x 2)`` world positions (x, y) in metres, as written in the file.
     """
     return _read_float_table(_eth_dir(scene, root) / "destinations.txt", 2)
 
@@ -229,15 +215,12 @@ def load_destinations(scene: str, root: str | os.PathLike[str] | None = None) ->
 def load_groups(scene: str, root: str | os.PathLike[str] | None = None) -> list[list[str]]:
     """Groups of people who walked together (``groups.txt``), as lists of agent ids.
 
-    Parameters
-    ----------
-    scene : {"eth", "hotel"}
-    root : str or os.PathLike, optional
+    Args:
+        scene: ``"eth"`` or ``"hotel"``.
+        root: data root; default from ``GSC_DATA_ROOT``.
 
-    Returns
-    -------
-    list of list of str
-        Agent ids as in :func:`load_scene` (``"5"``), one list per non-blank line.
+    Returns:
+        agent ids as in :func:`load_scene` (``"5"``), one list per non-blank line.
     """
     path = _eth_dir(scene, root) / "groups.txt"
     groups = []
@@ -256,16 +239,12 @@ def load_groups(scene: str, root: str | os.PathLike[str] | None = None) -> list[
 def load_homography(scene: str, root: str | os.PathLike[str] | None = None) -> np.ndarray:
     """``H.txt`` of an ETH scene: world ``[x, y, 1] ~ H @ [row, col, 1]`` of ``map.png`` pixels.
 
-    Returns
-    -------
-    np.ndarray
-        ``[3, 3]`` float64.
-
-    Notes
-    -----
     The pixel order is (row, col), not (col, row): with that order every ``obsmat.txt`` sample of
     eth and hotel maps back into free space of ``map.png`` (between the eth entrance walls, on
     the hotel pavement), while (col, row) puts the eth tracks across the walls.
+
+    Returns:
+        ``(3 x 3)`` float64.
     """
     return _read_float_table(_eth_dir(scene, root) / "H.txt", 3)
 
@@ -278,17 +257,13 @@ def obstacle_map(
     Reads ``map.png`` (white = obstacle) and maps every occupied pixel centre through ``H.txt``
     (see :func:`load_homography` for the pixel order).
 
-    Parameters
-    ----------
-    scene : {"eth", "hotel"}
-    root : str or os.PathLike, optional
-    threshold : float
-        Pixels brighter than this (on a 0..1 scale) are occupied.
+    Args:
+        scene: ``"eth"`` or ``"hotel"``.
+        root: data root; default from ``GSC_DATA_ROOT``.
+        threshold: pixels brighter than this (on a 0..1 scale) are occupied.
 
-    Returns
-    -------
-    np.ndarray
-        ``[K, 2]`` world positions (x, y) of occupied pixels, metres, float64.
+    Returns:
+        ``(K x 2)`` world positions (x, y) of occupied pixels, metres, float64.
     """
     import matplotlib.image as mpimg  # lazy: only this function needs matplotlib
 

@@ -1,7 +1,7 @@
 """Readers for pedestrian / robot trajectory logs. Every reader returns a :class:`Recording`.
 
-Formats
--------
+Formats:
+
 * :func:`read_eth_ucy` -- the processed ETH/UCY benchmark files, ``frame ped_id x y``.
 * :func:`read_obsmat` -- the original ETH annotations ``obsmat.txt``, ``frame id x z y vx vz vy``.
 * :func:`read_csv` -- CSV / TSV with a header row naming time, agent and position columns.
@@ -9,8 +9,8 @@ Formats
 * :func:`read_rosbag` -- ROS 1 / ROS 2 bags through the optional pure-Python ``rosbags`` package.
 * :func:`read_log` -- picks one of the above from the file name and contents.
 
-Rules shared by all readers
----------------------------
+Rules shared by all readers:
+
 * No data row is ever dropped. A row with the wrong number of fields, a non-numeric field, a NaN
   or infinite value, or a second sample of the same agent at the same time stamp raises
   :class:`LogFormatError` naming the file, the 1-based line and the problem (a duplicate names
@@ -228,34 +228,25 @@ def read_eth_ucy(
 ) -> Recording:
     """Read a processed ETH/UCY benchmark file (``frame ped_id x y``, tab or space separated).
 
-    Parameters
-    ----------
-    path : str or os.PathLike
-        The file, for example ``eth_ucy/processed/students001.txt``.
-    seconds_per_frame : float, default 0.04
-        Seconds per frame number. The benchmark files step frame numbers by 10 per annotation
-        (0.4 s), hence 0.04 s per frame: time ``t = frame * seconds_per_frame``.
-    name : str, optional
-        Recording name; defaults to the file stem.
-
-    Returns
-    -------
-    Recording
-        One :class:`Track` per pedestrian, positions in metres.
-
-    Raises
-    ------
-    LogFormatError
-        On a row without exactly 4 fields, a non-numeric or non-finite field, a duplicate
-        (frame, pedestrian) pair, or an empty file.
-
-    Notes
-    -----
     Caveat for ``biwi_eth.txt``: it was resampled onto frame numbers that step by 10, while the
     original ETH annotation steps by 6 frames per 0.4 s. Read with the default 0.04 s per frame it
     therefore plays about 1.67x too fast (speeds are inflated by 10/6). Prefer
     :func:`read_obsmat` on ``eth/obsmat.txt`` for the eth scene, or pass
     ``seconds_per_frame=0.4 / 6`` here to get physical time.
+
+    Args:
+        path: the file, for example ``eth_ucy/processed/students001.txt``.
+        seconds_per_frame: seconds per frame number (default 0.04). The benchmark files step frame
+            numbers by 10 per annotation (0.4 s), hence 0.04 s per frame: time
+            ``t = frame * seconds_per_frame``.
+        name: recording name; defaults to the file stem.
+
+    Returns:
+        one :class:`Track` per pedestrian, positions in metres.
+
+    Raises:
+        LogFormatError: a row without exactly 4 fields, a non-numeric or non-finite field, a duplicate
+            (frame, pedestrian) pair, or an empty file.
     """
     spf = _check_spf(seconds_per_frame)
     table, skipped = _read_whitespace_table(path, ("frame", "ped_id", "x", "y"), agent_col=1)
@@ -270,34 +261,27 @@ def read_obsmat(
 ) -> Recording:
     """Read an original ETH annotation file ``obsmat.txt`` (``frame id x z y vx vz vy``).
 
-    Parameters
-    ----------
-    path : str or os.PathLike
-        The 8-column, whitespace-separated file (floats such as ``7.8000000e+02``). Positions are
-        taken from columns 3 and 5 (1-based): ``x`` and ``y``; ``z``, ``vz`` are unused and the
-        velocities are checked for being numeric but not kept.
-    seconds_per_frame : float, optional
-        Seconds per frame number, ``t = frame * seconds_per_frame``. By default it is inferred so
-        that the most common step between consecutive distinct frame numbers equals the
-        annotation interval of 0.4 s. That gives the per-scene values
+    Args:
+        path: the 8-column, whitespace-separated file (floats such as ``7.8000000e+02``). Positions
+            are taken from columns 3 and 5 (1-based): ``x`` and ``y``; ``z``, ``vz`` are unused and the
+            velocities are checked for being numeric but not kept.
+        seconds_per_frame: seconds per frame number, ``t = frame * seconds_per_frame``. By default it
+            is inferred so that the most common step between consecutive distinct frame numbers
+            equals the annotation interval of 0.4 s. That gives the per-scene values
 
-        * ``eth/obsmat.txt``: frames step by 6 -> ``0.4 / 6`` s per frame (15 frames per second);
-        * ``hotel/obsmat.txt``: frames step by 10 -> ``0.04`` s per frame (25 fps, as its
-          ``info.txt`` states).
-    name : str, optional
-        Recording name; defaults to the file stem.
+            * ``eth/obsmat.txt``: frames step by 6 -> ``0.4 / 6`` s per frame (15 frames per second);
+            * ``hotel/obsmat.txt``: frames step by 10 -> ``0.04`` s per frame (25 fps, as its
+              ``info.txt`` states).
+        name: recording name; defaults to the file stem.
 
-    Returns
-    -------
-    Recording
-        ``meta`` holds ``seconds_per_frame``, ``frame_step`` and whether it was inferred.
+    Returns:
+        the recording; its ``meta`` holds ``seconds_per_frame``, ``frame_step`` and whether it was
+        inferred.
 
-    Raises
-    ------
-    LogFormatError
-        On a row without exactly 8 fields, a non-numeric or non-finite field, a duplicate
-        (frame, id) pair, an empty file, or a file with a single frame and no
-        ``seconds_per_frame``.
+    Raises:
+        LogFormatError: a row without exactly 8 fields, a non-numeric or non-finite field, a duplicate
+            (frame, id) pair, an empty file, or a file with a single frame and no
+            ``seconds_per_frame``.
     """
     columns = ("frame", "id", "x", "z", "y", "vx", "vz", "vy")
     table, skipped = _read_whitespace_table(path, columns, agent_col=1)
@@ -347,36 +331,27 @@ def read_csv(
 ) -> Recording:
     """Read a CSV / TSV log with a header row.
 
-    Parameters
-    ----------
-    path : str or os.PathLike
-        The file. The first non-blank line is the header.
-    columns : mapping, optional
-        Header names of the required fields, keyed by ``"t"`` (time in seconds), ``"agent"``,
-        ``"x"`` and ``"y"`` (metres). Missing keys take the defaults
-        ``{"t": "t", "agent": "agent", "x": "x", "y": "y"}``.
-    delimiter : str, optional
-        Field separator. If ``None`` it is sniffed from the header: whichever of comma, tab and
-        semicolon occurs most often.
-    strict : bool, default False
-        If True, header columns other than the four required ones are an error. Otherwise they are
-        ignored and listed in ``Recording.ignored_columns`` (and in the summary).
-    name : str, optional
-        Recording name; defaults to the file stem.
+    Args:
+        path: the file. The first non-blank line is the header.
+        columns: header names of the required fields, keyed by ``"t"`` (time in seconds), ``"agent"``,
+            ``"x"`` and ``"y"`` (metres). Missing keys take the defaults
+            ``{"t": "t", "agent": "agent", "x": "x", "y": "y"}``.
+        delimiter: field separator. If ``None`` it is sniffed from the header: whichever of comma, tab
+            and semicolon occurs most often.
+        strict: if True, header columns other than the four required ones are an error (default
+            False). Otherwise they are ignored and listed in ``Recording.ignored_columns`` (and in the
+            summary).
+        name: recording name; defaults to the file stem.
 
-    Returns
-    -------
-    Recording
+    Returns:
+        :class:`Recording`.
 
-    Raises
-    ------
-    LogFormatError
-        If a required column is missing (the message names it and lists the header), an extra
-        column is present with ``strict=True``, a row has the wrong number of fields, a value is
-        non-numeric or non-finite, an agent id is empty, an agent has two rows at one time, or
-        there is no data row.
-    ValueError
-        If ``columns`` has a key other than ``t``, ``agent``, ``x``, ``y``.
+    Raises:
+        LogFormatError: a required column is missing (the message names it and lists the header), an
+            extra column is present with ``strict=True``, a row has the wrong number of fields, a value
+            is non-numeric or non-finite, an agent id is empty, an agent has two rows at one time, or
+            there is no data row.
+        ValueError: ``columns`` has a key other than ``t``, ``agent``, ``x``, ``y``.
     """
     mapping = dict(_DEFAULT_CSV_COLUMNS)
     if columns is not None:
@@ -459,27 +434,22 @@ def read_trajnetpp(
     (extra keys such as ``prediction_number`` are allowed and ignored) or ``{"scene": {...}}``.
     Scene lines are not used, only counted (``Recording.meta["scene_lines"]``).
 
-    Parameters
-    ----------
-    path : str or os.PathLike
-        The ``.ndjson`` file.
-    seconds_per_frame : float, optional
-        Seconds per frame id, ``t = f * seconds_per_frame``. By default the annotation interval
-        (``1 / fps`` if every scene line states the same ``fps``, else 0.4 s, TrajNet++'s 2.5 fps)
-        is divided by the most common step between distinct frame ids: 0.4 s per frame when the
-        ids step by 1, 0.04 s when they step by 10 (as in the ETH/UCY-derived files).
-    name : str, optional
-        Recording name; defaults to the file stem.
+    Args:
+        path: the ``.ndjson`` file.
+        seconds_per_frame: seconds per frame id, ``t = f * seconds_per_frame``. By default the
+            annotation interval (``1 / fps`` if every scene line states the same ``fps``, else 0.4 s,
+            TrajNet++'s 2.5 fps) is divided by the most common step between distinct frame ids: 0.4 s
+            per frame when the ids step by 1, 0.04 s when they step by 10 (as in the ETH/UCY-derived
+            files).
+        name: recording name; defaults to the file stem.
 
-    Returns
-    -------
-    Recording
+    Returns:
+        :class:`Recording`.
 
-    Raises
-    ------
-    LogFormatError
-        On invalid JSON, a line that is neither a track nor a scene, a missing or non-numeric
-        ``f``/``p``/``x``/``y``, a non-finite value, a duplicate (frame, ped) pair, or no track rows.
+    Raises:
+        LogFormatError: invalid JSON, a line that is neither a track nor a scene, a missing or
+            non-numeric ``f``/``p``/``x``/``y``, a non-finite value, a duplicate (frame, ped) pair, or
+            no track rows.
     """
     tracks_raw: list[tuple[int, float, str, float, float]] = []
     scenes = 0
@@ -569,34 +539,24 @@ def read_rosbag(
 
     Needs the optional pure-Python ``rosbags`` package (``pip install gsc_torch[rosbag]``).
 
-    Parameters
-    ----------
-    path : str or os.PathLike
-        The bag file (ROS 1) or bag folder (ROS 2).
-    topic : str or sequence of str
-        Topic(s) to read; each becomes one track whose agent id is the topic name. Supported
-        messages carry a position: ``geometry_msgs/PoseStamped`` (``pose.position``),
-        ``nav_msgs/Odometry`` and ``PoseWithCovarianceStamped`` (``pose.pose.position``),
-        ``geometry_msgs/PointStamped`` (``point``).
-    name : str, optional
-        Recording name; defaults to the bag's stem.
-    use_header_stamp : bool, default True
-        Time from ``header.stamp`` (seconds); if False, or a message has no header, the bag's
-        receive time stamp is used.
+    Args:
+        path: the bag file (ROS 1) or bag folder (ROS 2).
+        topic: topic(s) to read; each becomes one track whose agent id is the topic name. Supported
+            messages carry a position: ``geometry_msgs/PoseStamped`` (``pose.position``),
+            ``nav_msgs/Odometry`` and ``PoseWithCovarianceStamped`` (``pose.pose.position``),
+            ``geometry_msgs/PointStamped`` (``point``).
+        name: recording name; defaults to the bag's stem.
+        use_header_stamp: time from ``header.stamp`` (seconds) (default True); if False, or a message
+            has no header, the bag's receive time stamp is used.
 
-    Returns
-    -------
-    Recording
-        Times in seconds as recorded (not shifted to start at zero); x, y of the position.
+    Returns:
+        times in seconds as recorded (not shifted to start at zero); x, y of the position.
 
-    Raises
-    ------
-    ImportError
-        If ``rosbags`` is not installed.
-    LogFormatError
-        If a topic is not in the bag, a message has no position, a value is non-finite, a topic
-        has two messages with the same stamp, or no message was read. ``line`` is the 1-based
-        index of the message on its topic.
+    Raises:
+        ImportError: ``rosbags`` is not installed.
+        LogFormatError: a topic is not in the bag, a message has no position, a value is non-finite, a
+            topic has two messages with the same stamp, or no message was read. ``line`` is the
+            1-based index of the message on its topic.
     """
     try:
         from rosbags.highlevel import AnyReader  # type: ignore[import-not-found]
@@ -677,21 +637,17 @@ def _guess_format(path: PathLike) -> str:
 def read_log(path: PathLike, format: str = "auto", **kw: Any) -> Recording:
     """Read any supported log, choosing the reader from ``format`` or from the file.
 
-    Parameters
-    ----------
-    path : str or os.PathLike
-        The log.
-    format : {"auto", "eth_ucy", "obsmat", "csv", "trajnetpp", "rosbag"}
-        ``"auto"`` picks by extension (``.bag/.db3/.mcap`` or a folder: rosbag;
-        ``.ndjson/.jsonl/.json``: trajnetpp; ``.csv/.tsv``: csv), then by name (``obsmat*``), then
-        by the first non-blank line (``{``: trajnetpp; a non-numeric field, i.e. a header: csv;
-        8 numbers: obsmat; 4 numbers: eth_ucy).
-    **kw
-        Passed to the chosen reader (for example ``seconds_per_frame`` or ``topic``).
+    Args:
+        path: the log.
+        format: one of ``"auto"``, ``"eth_ucy"``, ``"obsmat"``, ``"csv"``, ``"trajnetpp"``, ``"rosbag"``.
+            ``"auto"`` picks by extension (``.bag/.db3/.mcap`` or a folder: rosbag;
+            ``.ndjson/.jsonl/.json``: trajnetpp; ``.csv/.tsv``: csv), then by name (``obsmat*``), then
+            by the first non-blank line (``{``: trajnetpp; a non-numeric field, i.e. a header: csv;
+            8 numbers: obsmat; 4 numbers: eth_ucy).
+        **kw: passed to the chosen reader (for example ``seconds_per_frame`` or ``topic``).
 
-    Returns
-    -------
-    Recording
+    Returns:
+        :class:`Recording`.
     """
     readers = {
         "eth_ucy": read_eth_ucy,

@@ -40,24 +40,18 @@ def _display_path(path: str) -> str:
 class LogFormatError(ValueError):
     """A log file cannot be read: a malformed line, a bad value, a duplicate time stamp, no data.
 
-    Parameters
-    ----------
-    path : str or os.PathLike
-        The file at fault, shown relative to the data root (``GSC_DATA_ROOT``) when it lies under
-        it, else relative to the working directory when under it, else as given: two files of
-        the same name (``eth/obsmat.txt``, ``hotel/obsmat.txt``) are told apart.
-    line : int or None
-        1-based line number of the offending row, or ``None`` when the problem concerns the whole
-        file (for example a file with no data rows).
-    message : str
-        What is wrong, for example ``"non-numeric field 'abc' in column 'x'"``.
-    column : str or None
-        Name of the offending column, where one is known.
+    Args:
+        path: the file at fault, shown relative to the data root (``GSC_DATA_ROOT``) when it lies
+            under it, else relative to the working directory when under it, else as given: two files
+            of the same name (``eth/obsmat.txt``, ``hotel/obsmat.txt``) are told apart.
+        line: 1-based line number of the offending row, or ``None`` when the problem concerns the
+            whole file (for example a file with no data rows).
+        message: what is wrong, for example ``"non-numeric field 'abc' in column 'x'"``.
+        column: name of the offending column, where one is known.
 
-    Examples
-    --------
-    >>> str(LogFormatError("data/biwi_eth.txt", 17, "non-numeric field 'abc' in column 'x'", "x"))
-    "data/biwi_eth.txt:17: non-numeric field 'abc' in column 'x'"
+    Example:
+        >>> str(LogFormatError("data/biwi_eth.txt", 17, "non-numeric field 'abc' in column 'x'", "x"))
+        "data/biwi_eth.txt:17: non-numeric field 'abc' in column 'x'"
     """
 
     def __init__(
@@ -90,22 +84,16 @@ def _readonly_f64(a: Any) -> np.ndarray:
 class Track:
     """One agent's trajectory.
 
-    Attributes
-    ----------
-    agent_id : str
-        Identifier of the agent, unique within its :class:`Recording`.
-    t : np.ndarray
-        Time stamps in seconds, float64, shape ``[N]``, finite and strictly increasing (N >= 1).
-        Spacing may be irregular; gaps are allowed.
-    xy : np.ndarray
-        Positions in metres, float64, shape ``[N, 2]``, finite.
-
     Both arrays are stored as read-only float64 copies.
 
-    Raises
-    ------
-    ValueError
-        If the shapes disagree, a value is NaN or infinite, or time does not strictly increase.
+    Attributes:
+        agent_id: identifier of the agent, unique within its :class:`Recording`.
+        t: ``(N)`` time stamps in seconds, float64, finite and strictly increasing (N >= 1).
+            Spacing may be irregular; gaps are allowed.
+        xy: ``(N x 2)`` positions in metres, float64, finite.
+
+    Raises:
+        ValueError: the shapes disagree, a value is NaN or infinite, or time does not strictly increase.
     """
 
     agent_id: str
@@ -159,26 +147,17 @@ class Track:
 class ReadSummary:
     """What a reader found in one file (see :meth:`Recording.summary`).
 
-    Attributes
-    ----------
-    name, source : str
-        Recording name and source file name.
-    rows : int
-        Data rows read (every row becomes one sample; none is dropped).
-    agents : int
-        Number of tracks.
-    t_start, t_end : float
-        First and last time stamp over all tracks, seconds.
-    median_dt : float
-        Median spacing between consecutive samples of the same agent, seconds (NaN if no agent
-        has two samples).
-    gaps : int
-        Number of consecutive-sample spacings larger than ``1.5 * median_dt``.
-    ignored_columns : tuple of str
-        Columns present in the file but not read (CSV only).
-    extra : dict
-        Reader-specific counts, for example ``{"scene_lines": 12}`` for TrajNet++ or the
-        ``seconds_per_frame`` used.
+    Attributes:
+        name, source: recording name and source file name.
+        rows: data rows read (every row becomes one sample; none is dropped).
+        agents: number of tracks.
+        t_start, t_end: first and last time stamp over all tracks, seconds.
+        median_dt: median spacing between consecutive samples of the same agent, seconds (NaN if no
+            agent has two samples).
+        gaps: number of consecutive-sample spacings larger than ``1.5 * median_dt``.
+        ignored_columns: columns present in the file but not read (CSV only).
+        extra: reader-specific counts, for example ``{"scene_lines": 12}`` for TrajNet++ or the
+            ``seconds_per_frame`` used.
     """
 
     name: str
@@ -210,20 +189,14 @@ class ReadSummary:
 class Recording:
     """Every track read from one log file.
 
-    Attributes
-    ----------
-    name : str
-        Short name, for example ``"students001"`` or ``"univ/students001"``.
-    source : str
-        File name the data came from (not necessarily a full path).
-    tracks : dict[str, Track]
-        Tracks keyed by agent id, in order of each agent's first appearance in the file.
-    rows : int or None
-        Data rows read; ``None`` means the sum of the track lengths.
-    ignored_columns : tuple of str
-        Columns present in the source but not read.
-    meta : dict
-        Reader-specific information, reported in :meth:`summary` (for example ``seconds_per_frame``).
+    Attributes:
+        name: short name, for example ``"students001"`` or ``"univ/students001"``.
+        source: file name the data came from (not necessarily a full path).
+        tracks: tracks keyed by agent id, in order of each agent's first appearance in the file.
+        rows: data rows read; ``None`` means the sum of the track lengths.
+        ignored_columns: columns present in the source but not read.
+        meta: reader-specific information, reported in :meth:`summary` (for example
+            ``seconds_per_frame``).
     """
 
     name: str
@@ -254,10 +227,8 @@ class Recording:
     def summary(self) -> ReadSummary:
         """Counts and timing of this recording.
 
-        Returns
-        -------
-        ReadSummary
-            Rows, agents, time span, median sample spacing and the number of gaps (spacings larger
+        Returns:
+            rows, agents, time span, median sample spacing and the number of gaps (spacings larger
             than 1.5 times the median spacing).
         """
         diffs = [np.diff(tr.t) for tr in self.tracks.values() if len(tr) > 1]

@@ -36,27 +36,19 @@ __all__ = [
 class WindowStats:
     """Bookkeeping of :func:`extract_windows`.
 
-    Attributes
-    ----------
-    tracks : int
-        Tracks examined.
-    tracks_used : int
-        Tracks that gave at least one window.
-    tracks_too_short : int
-        Tracks whose whole time span is shorter than one window, ``(obs_len + horizon - 1) * dt``.
-    windows : int
-        Windows produced.
-    skipped_gaps : int
-        Windows lost to gaps: for each track, the windows its time span would hold on a gap-free
-        ``dt`` grid (with the same stride) minus the windows it gave, summed (never negative).
-    gaps : int
-        Breaks between consecutive samples that no window may span: spacings that are not ``dt``
-        and were not bridged.
-    bridged : int
-        Gaps of a whole number of steps, at most ``max_gap`` seconds, filled by interpolation.
-    irregular_steps : int
-        Spacings that are not a whole multiple of ``dt`` within tolerance (for example a track
-        sampled at another rate); each is also counted in ``gaps``.
+    Attributes:
+        tracks: tracks examined.
+        tracks_used: tracks that gave at least one window.
+        tracks_too_short: tracks whose whole time span is shorter than one window,
+            ``(obs_len + horizon - 1) * dt``.
+        windows: windows produced.
+        skipped_gaps: windows lost to gaps: for each track, the windows its time span would hold on a
+            gap-free ``dt`` grid (with the same stride) minus the windows it gave, summed (never negative).
+        gaps: breaks between consecutive samples that no window may span: spacings that are not ``dt``
+            and were not bridged.
+        bridged: gaps of a whole number of steps, at most ``max_gap`` seconds, filled by interpolation.
+        irregular_steps: spacings that are not a whole multiple of ``dt`` within tolerance (for example a
+            track sampled at another rate); each is also counted in ``gaps``.
     """
 
     tracks: int = 0
@@ -76,30 +68,20 @@ class WindowStats:
 class TrajectoryWindows:
     """A batch of observation / prediction windows.
 
-    Attributes
-    ----------
-    obs : torch.Tensor
-        Observed positions, metres, shape ``[N, obs_len, 2]``.
-    fut : torch.Tensor
-        Future positions to predict, metres, shape ``[N, horizon, 2]``.
-    agent_ids : list of str
-        Agent of each window, length N.
-    t0 : torch.Tensor
-        Time of the last observed point of each window, seconds, float64, shape ``[N]``.
-        ``obs[i, k]`` is at ``t0[i] - (obs_len - 1 - k) * dt`` and ``fut[i, k]`` at
-        ``t0[i] + (k + 1) * dt``.
-    scene : str
-        Name of the recording (or ``"a+b"`` for :func:`concat_windows`).
-    dt : float
-        Step between points, seconds.
-    stats : WindowStats
-        Counts of tracks, windows, gaps.
-    interpolated : torch.Tensor
-        Bool, shape ``[N, obs_len + horizon]``: True where a point was filled across a gap
-        (only with ``max_gap``); all False otherwise.
-    recordings : list of str
-        Name of the recording each window came from, length N (agent ids are unique only within a
-        recording).
+    Attributes:
+        obs: ``(N x obs_len x 2)`` observed positions, metres.
+        fut: ``(N x horizon x 2)`` future positions to predict, metres.
+        agent_ids: agent of each window, length N.
+        t0: ``(N)`` time of the last observed point of each window, seconds, float64.
+            ``obs[i, k]`` is at ``t0[i] - (obs_len - 1 - k) * dt`` and ``fut[i, k]`` at
+            ``t0[i] + (k + 1) * dt``.
+        scene: name of the recording (or ``"a+b"`` for :func:`concat_windows`).
+        dt: step between points, seconds.
+        stats: counts of tracks, windows, gaps.
+        interpolated: ``(N x (obs_len + horizon))`` bool: True where a point was filled across a gap
+            (only with ``max_gap``); all False otherwise.
+        recordings: name of the recording each window came from, length N (agent ids are unique only
+            within a recording).
     """
 
     obs: torch.Tensor
@@ -169,8 +151,9 @@ def _track_grid_segments(
 ) -> tuple[list[tuple[np.ndarray, np.ndarray, np.ndarray]], int, int, int]:
     """Split a track into runs on a ``dt`` grid.
 
-    Returns ``(segments, gaps, bridged, irregular)`` where each segment is
-    ``(t [n], xy [n, 2], interpolated [n])``.
+    Returns:
+        ``(segments, gaps, bridged, irregular)`` where each segment is
+        ``(t (n), xy (n x 2), interpolated (n))``.
     """
     t, xy = tr.t, tr.xy
     if t.shape[0] == 1:
@@ -219,29 +202,19 @@ def extract_windows(
     spans a break. Within each unbroken run, windows start at its first point and every ``stride``
     points after.
 
-    Parameters
-    ----------
-    recording : Recording
-        Source tracks.
-    obs_len, horizon : int
-        Observed and predicted points per window (8 and 12 in the ETH/UCY protocol).
-    dt : float
-        Step between points, seconds.
-    stride : int
-        Points between the starts of successive windows of one run.
-    max_gap : float, optional
-        If given, a gap of a whole number of steps ``k * dt`` (k >= 2) no longer than ``max_gap``
-        seconds is bridged by linear interpolation of the ``k - 1`` missing points (flagged in
-        ``interpolated``). Default: never interpolate.
-    dtype : torch.dtype
-        Dtype of ``obs`` and ``fut`` (``t0`` is always float64).
-    rtol : float
-        Relative tolerance on the spacing.
+    Args:
+        recording: source tracks.
+        obs_len, horizon: observed and predicted points per window (8 and 12 in the ETH/UCY protocol).
+        dt: step between points, seconds.
+        stride: points between the starts of successive windows of one run.
+        max_gap: if given, a gap of a whole number of steps ``k * dt`` (k >= 2) no longer than
+            ``max_gap`` seconds is bridged by linear interpolation of the ``k - 1`` missing points
+            (flagged in ``interpolated``). Default: never interpolate.
+        dtype: dtype of ``obs`` and ``fut`` (``t0`` is always float64).
+        rtol: relative tolerance on the spacing.
 
-    Returns
-    -------
-    TrajectoryWindows
-        ``obs [N, obs_len, 2]``, ``fut [N, horizon, 2]``, ``t0 [N]``, ``agent_ids``; windows are
+    Returns:
+        ``obs (N x obs_len x 2)``, ``fut (N x horizon x 2)``, ``t0 (N)``, ``agent_ids``; windows are
         ordered by agent (recording order), then time. ``stats`` counts windows lost to gaps.
     """
     if obs_len < 1 or horizon < 0:
@@ -357,7 +330,7 @@ def concat_windows(parts: Sequence[TrajectoryWindows]) -> TrajectoryWindows:
 
 
 def _positions_at(tr: Track, times: np.ndarray, tol: float) -> np.ndarray:
-    """Positions ``[T, 2]`` of ``tr`` at ``times`` (NaN where no sample within ``tol``)."""
+    """Positions ``(T x 2)`` of ``tr`` at ``times`` (NaN where no sample within ``tol``)."""
     out = np.full((times.shape[0], 2), np.nan)
     idx = np.searchsorted(tr.t, times)
     lo = np.clip(idx - 1, 0, len(tr) - 1)
@@ -378,27 +351,17 @@ def neighbours_at(
 ) -> torch.Tensor | tuple[torch.Tensor, list[str]]:
     """Positions of the other agents that have a sample at time ``t``.
 
-    Parameters
-    ----------
-    recording : Recording
-        Source tracks.
-    t : float
-        Time, seconds.
-    exclude_agent : str, optional
-        Agent to leave out (usually the ego agent).
-    tol : float
-        A sample matches when ``|t_sample - t| <= tol`` seconds. No interpolation.
-    return_ids : bool
-        Also return the ids of the agents found.
-    dtype : torch.dtype
-        Dtype of the result.
+    Args:
+        recording: source tracks.
+        t: time, seconds.
+        exclude_agent: agent to leave out (usually the ego agent).
+        tol: a sample matches when ``|t_sample - t| <= tol`` seconds. No interpolation.
+        return_ids: also return the ids of the agents found.
+        dtype: dtype of the result.
 
-    Returns
-    -------
-    torch.Tensor
-        ``[M, 2]`` positions in metres, agents in recording order (M may be 0).
-    list of str
-        Their agent ids (only with ``return_ids=True``).
+    Returns:
+        ``(M x 2)`` positions in metres, agents in recording order (M may be 0); with
+        ``return_ids=True``, the pair ``(positions, ids)`` with their agent ids (a list of str).
     """
     times = np.asarray([float(t)])
     pos: list[np.ndarray] = []
@@ -431,34 +394,21 @@ def crowd_window(
     horizon of a window whose last observed point is at ``t0``; ``offset=-(obs_len - 1)`` with
     ``steps=obs_len + horizon`` covers the whole window.
 
-    Parameters
-    ----------
-    recording : Recording
-        Source tracks.
-    agent_id : str or None
-        Ego agent to leave out.
-    t0 : float
-        Reference time, seconds (for example ``TrajectoryWindows.t0[i]``).
-    steps : int
-        Number of time points.
-    dt : float
-        Step between time points, seconds.
-    tol : float
-        Sample-matching tolerance in seconds; there is no interpolation.
-    offset : int
-        Index of the first time point relative to ``t0`` in steps.
-    return_ids : bool
-        Also return the agent ids, one per column.
-    dtype : torch.dtype
-        Dtype of the result.
+    Args:
+        recording: source tracks.
+        agent_id: ego agent to leave out.
+        t0: reference time, seconds (for example ``TrajectoryWindows.t0[i]``).
+        steps: number of time points.
+        dt: step between time points, seconds.
+        tol: sample-matching tolerance in seconds; there is no interpolation.
+        offset: index of the first time point relative to ``t0`` in steps.
+        return_ids: also return the agent ids, one per column.
+        dtype: dtype of the result.
 
-    Returns
-    -------
-    torch.Tensor
-        ``[steps, M, 2]`` positions in metres, NaN where an agent has no sample at that time.
+    Returns:
+        ``(steps x M x 2)`` positions in metres, NaN where an agent has no sample at that time.
         The M agents are those with a sample at one or more of the time points, in recording order.
-    list of str
-        Their ids (only with ``return_ids=True``).
+        With ``return_ids=True``, the pair ``(positions, ids)`` with their ids (a list of str).
     """
     if steps < 0:
         raise ValueError(f"steps must be >= 0, got {steps}")
