@@ -61,12 +61,44 @@ def chi2_survival(x: torch.Tensor, dof: int) -> torch.Tensor:
     return torch.special.gammaincc(torch.full_like(x, 0.5 * dof), 0.5 * x)
 
 
-def resolve_hold(hold: torch.Tensor | None, command: torch.Tensor) -> torch.Tensor:
-    """The hold command broadcast like ``command (... x D)``; zeros when ``hold`` is None."""
-    if hold is None:
+def _first_waypoint(m: GaussianMixture) -> torch.Tensor:
+    """``(... x 2)`` the mixture mean of the first waypoint (channel-major events)."""
+    T = m.event_size // 2
+    w = torch.softmax(m.logits, -1)
+    first = torch.stack([m.loc[..., 0], m.loc[..., T]], -1)  # ... K 2
+    first = torch.where((w > 0)[..., None], first, torch.zeros_like(first))  # padded components carry no mean
+    return (w[..., None] * first).sum(-2)
+
+
+def resolve_hold(
+    hold: torch.Tensor | None, command: torch.Tensor, human: GaussianMixture | None = None, robot: GaussianMixture | None = None
+) -> torch.Tensor:
+    """The command of a stop, broadcast like ``command (... x D)`` (channel-major, ``D = 2T``).
+
+    ``hold``:
+
+    * ``(... x D)``: that trajectory;
+    * ``(... x 2)``: a position (the platform's current one): stay there, every waypoint;
+    * ``None``: stay where the two beliefs expect the platform after one step — the average of
+      the human's and the robot's mixture means of the first waypoint, at every waypoint (within
+      one step of the platform whatever the frame; pass the current position to stop exactly).
+      Events that are not 2-D trajectories (odd ``D``) hold zeros.
+    """
+    D = command.shape[-1]
+    T = D // 2
+    if hold is None and D % 2:
         return torch.zeros_like(command)
+    if hold is None:
+        if human is None or robot is None:
+            raise ValueError("resolve_hold: hold=None needs the two beliefs")
+        p = 0.5 * (_first_waypoint(human) + _first_waypoint(robot)).to(command.dtype)
+        hold = p
     if hold.dtype != command.dtype:
         raise ValueError(f"hold has dtype {hold.dtype} but the mixtures are {command.dtype}")
+    if hold.shape[-1] == 2 and D != 2 and D % 2 == 0:
+        hold = hold.repeat_interleave(T, dim=-1)  # (x, y) -> (x ... x, y ... y)
+    if hold.shape[-1] != D:
+        raise ValueError(f"hold must be (... x {D}) (a trajectory) or (... x 2) (a position), got shape {tuple(hold.shape)}")
     return hold.expand_as(command)
 
 
@@ -160,7 +192,9 @@ class GSCArbiter(Arbiter):
         """Arbitrate ``human (... x K_h x D)`` and ``robot (... x K_r x D)``.
 
         Args:
-            hold: ``(... x D)`` (broadcastable) command used where ``stop``; zeros if None.
+            hold: where ``stop``, the command: ``(... x D)`` a trajectory, ``(... x 2)`` a position
+                to stay at (pass the platform's current one), or None: stay where the two beliefs
+                expect the platform after one step (:func:`resolve_hold`).
                 Zeros mean "stay" only for commands relative to the platform; in a world or map
                 frame pass the current position (repeated over the horizon for a trajectory),
                 or zeros are a path to the frame's origin.
@@ -248,7 +282,7 @@ class GSCArbiter(Arbiter):
             command = modes.gather(-2, best[..., None, None].expand(*best.shape, 1, D)).squeeze(-2)
             command = command + origin.flatten(-3)
             joint = GaussianMixture._raw(top, loc, cov, local._tril)
-        command = torch.where(stop.unsqueeze(-1), resolve_hold(hold, command), command)
+        command = torch.where(stop.unsqueeze(-1), resolve_hold(hold, command, human, robot), command)
         return ArbitrationResult(command, joint, stop, pruned, pairs, log_evidence, agreement)
 
     def _forward_2x2(
@@ -311,7 +345,7 @@ class GSCArbiter(Arbiter):
             pick = lambda t: t.reshape(C, S, P).gather(1, best.expand(C, 1, P)).squeeze(1)  # noqa: E731
             command = torch.stack([pick(x1), pick(x2)]) + origin[:, 0]  # 2 C P
         command = command.permute(2, 1, 0).reshape(*batch, 2 * C)
-        command = torch.where(stop.reshape(*batch, 1), resolve_hold(hold, command), command)
+        command = torch.where(stop.reshape(*batch, 1), resolve_hold(hold, command, human, robot), command)
         joint = GaussianMixture._raw(
             top.t().reshape(*batch, k),
             loc.permute(3, 1, 2, 0).reshape(*batch, k, 2 * C),

@@ -79,6 +79,34 @@ def test_irreconcilable_stops_and_holds(dtype):
         assert not bool(csc.stop) and not torch.equal(csc.command, hold), "CSC never stops"
 
 
+@pytest.mark.parametrize("argmax", ["mode", "coefficient"])
+def test_a_stop_holds_the_platform_where_it_is_in_any_frame(dtype, argmax):
+    from gsc_torch import GaussianMixture
+
+    shift = torch.tensor([5.3e5, 4.1e6], dtype=torch.float64)  # a UTM-like world frame
+    def moved(m):
+        loc = (unflatten_trajectory(m.loc.to(torch.float64)) + shift).to(dtype)
+        return GaussianMixture.from_trajectories(m.logits, loc, m.block_covariance)
+
+    human, robot = moved(fork_mixture([1.0, 0.0], dtype)), moved(fork_mixture([0.0, 1.0], dtype))
+    arb = GSCArbiter(argmax=argmax)
+    here = shift.to(dtype)
+    out = arb(human, robot, hold=here)  # (2,): the platform's current position
+    assert bool(out.stop) and torch.equal(unflatten_trajectory(out.command), here.expand(T, 2))
+    # no hold given: stay where both beliefs put the platform after one step, never the frame's origin
+    out = arb(human, robot)
+    path = unflatten_trajectory(out.command).to(torch.float64)
+    def first_waypoint(m):  # the mixture mean of the first waypoint (padded components weigh nothing)
+        w = torch.softmax(m.logits.to(torch.float64), -1)
+        return (w[:, None] * unflatten_trajectory(m.loc.to(torch.float64))[:, 0]).sum(0)
+
+    first = 0.5 * (first_waypoint(human) + first_waypoint(robot))
+    assert bool(out.stop) and torch.allclose(path, first.expand(T, 2), atol=1.0 if dtype == torch.float32 else 1e-9, rtol=0)
+    assert float((path - shift).norm(dim=-1).max()) <= 1.0 + 1e-3  # within one step (1 m here) of where it is
+    with pytest.raises(ValueError, match=r"hold must be \(\.\.\. x 20\) \(a trajectory\) or \(\.\.\. x 2\) \(a position\)"):
+        arb(human, robot, hold=torch.zeros(3, dtype=dtype))
+
+
 def test_stop_is_per_batch_element():
     h = fork_mixture([1.0, 0.0]).expand((3,))
     r_logits = torch.tensor([[0.0, float("-inf")], [float("-inf"), 0.0], [0.0, 0.0]], dtype=torch.float64)
