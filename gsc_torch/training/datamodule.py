@@ -102,6 +102,18 @@ class WindowSet:
 SPLITS = ("leave_one_out", "lists", "time")
 
 
+def _until(rec: Recording, cut: float) -> Recording:
+    """``rec`` with every sample after ``cut`` (s) left out (tracks with none left dropped)."""
+    from ..data import Track
+
+    tracks = {}
+    for a, tr in rec.tracks.items():
+        keep = tr.t <= cut + 1e-9
+        if keep.any():
+            tracks[a] = Track(a, tr.t[keep], tr.xy[keep])
+    return Recording(rec.name, rec.source, tracks, meta=dict(rec.meta, cut_at=cut))
+
+
 class TrajectoryDataModule(pl.LightningDataModule):
     """Windows of recordings (your logs, or the ETH/UCY preset) with a train / test split.
 
@@ -216,6 +228,10 @@ class TrajectoryDataModule(pl.LightningDataModule):
         self.recordings: list[dict[str, Any]] = []
         #: windows dropped because they straddle the time cut (``split="time"``).
         self.dropped_at_cut = 0
+        self._recs: dict[str, Recording] = {}
+        self._role: dict[str, str] = {}
+        self._cut: dict[str, float] = {}
+        self._train_groups: list[str] = []
 
     # ------------------------------------------------------------------ splits
     def split_scenes(self) -> tuple[list[str], list[str]]:
@@ -362,6 +378,8 @@ class TrajectoryDataModule(pl.LightningDataModule):
                 elif role[rec.name] == "test":
                     test_parts.setdefault(g, []).append(wins)
             self.recordings.append(entry)
+        self._recs, self._role = recs, role
+        self._train_groups = [g for g in groups if g in train_parts]
         train_sets = []
         for g in groups:
             if g in train_parts:
@@ -399,12 +417,36 @@ class TrajectoryDataModule(pl.LightningDataModule):
         t_min = min(float(tr.t[0]) for tr in rec.tracks.values())
         t_max = max(float(tr.t[-1]) for tr in rec.tracks.values())
         cut = t_min + (1.0 - self.test_fraction) * (t_max - t_min)
+        self._cut[rec.name] = cut
         start = wins.t0 - (self.obs_len - 1) * self.dt
         end = wins.t0 + self.horizon * self.dt
         eps = 1e-9
         tr_idx = torch.nonzero(end <= cut + eps).flatten()
         te_idx = torch.nonzero(start >= cut - eps).flatten()
         return wins[tr_idx], wins[te_idx], len(wins) - len(tr_idx) - len(te_idx)
+
+    def training_recordings(self) -> dict[str, list[Recording]]:
+        """The training recordings by group, in training order (call :meth:`setup` first).
+
+        With ``split="time"`` each recording is cut at its split time (samples after it left
+        out), so nothing of the test part reaches a model fitted on these (the robot belief's
+        :class:`~gsc_torch.training.robot_module.RobotIntentLightningModule`).
+        """
+        if self.train is None:
+            raise RuntimeError("call setup() first")
+        if self.source == "synthetic":
+            raise RuntimeError("synthetic windows have no recordings (use logs or the ETH/UCY preset)")
+        out: dict[str, list[Recording]] = {g: [] for g in self._train_groups}
+        for name, rec in self._recs.items():
+            g = recording_group(name)
+            if g not in out:
+                continue
+            if name in self._cut:
+                rec = _until(rec, self._cut[name])
+            elif self._role.get(name) != "train":
+                continue
+            out[g].append(rec)
+        return out
 
     def _report(self) -> str:
         return "; ".join(

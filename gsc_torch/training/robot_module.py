@@ -6,8 +6,8 @@ future relates to its plan: the kernel's ``lengthscale`` and ``outputscale`` and
 temperature ``τ`` (how often the cheaper class is taken). They are fitted here from the walkers of
 the training scenes, each walker standing in for the platform:
 
-1. **Problems** (:func:`recorded_problems`, in ``setup``): windows of the training scenes (the
-   data module's split, its ``obs_len``, ``horizon``, ``dt``); the start is the walker's last
+1. **Problems** (:func:`recorded_problems`, in ``setup``): windows of the training recordings (your
+   logs or the ETH/UCY preset; the data module's split, its ``obs_len``, ``horizon``, ``dt``); the start is the walker's last
    observed position, the goal where the walker is ``horizon`` steps later, the crowd the other
    people's recorded positions over the horizon (the ``max_people`` that come closest to the
    walker). A seeded subsample of at most ``max_problems`` per scene.
@@ -34,7 +34,7 @@ import lightning.pytorch as pl
 import torch
 from lightning.pytorch.utilities.rank_zero import rank_zero_info
 
-from ..data import crowd_window, data_root, extract_windows, load_scene
+from ..data import crowd_window, extract_windows
 from ..models import RobotIntentModel
 from ..models.robot_checkpoint import save_robot_checkpoint
 
@@ -60,8 +60,7 @@ class RobotProblems(NamedTuple):
 
 
 def recorded_problems(
-    scenes: list[str],
-    root: Any,
+    recordings: dict[str, list[Any]],
     obs_len: int,
     horizon: int,
     dt: float,
@@ -72,10 +71,10 @@ def recorded_problems(
     speed_window: int = 3,
     seed: int = 0,
 ) -> RobotProblems:
-    """:class:`RobotProblems` of ``scenes`` (at most ``max_problems`` per scene, seeded)."""
+    """:class:`RobotProblems` of the ``recordings`` of each scene or log group (at most
+    ``max_problems`` per group, seeded); :meth:`TrajectoryDataModule.training_recordings`."""
     parts: list[tuple[torch.Tensor, ...]] = []
-    for si, scene in enumerate(scenes):
-        recs = load_scene(scene, root)
+    for si, recs in enumerate(recordings.values()):
         rows: list[tuple[int, int]] = []
         wins = [extract_windows(r, obs_len, horizon, dt) for r in recs]
         for ri, w in enumerate(wins):
@@ -100,7 +99,7 @@ def recorded_problems(
             speed = (obs[-1] - obs[-1 - speed_window]).norm() / (speed_window * dt)
             parts.append((obs[-1], fut[-1], fut, c, speed, torch.tensor(si)))
     if not parts:
-        raise ValueError(f"no moving walker with a full future in scenes {scenes}")
+        raise ValueError(f"no moving walker with a full future in {list(recordings)}")
     return RobotProblems(*(torch.stack([p[j] for p in parts]) for j in range(6)))
 
 
@@ -168,19 +167,21 @@ class RobotIntentLightningModule(pl.LightningModule):
         if stage != "fit" or self.problems is not None:
             return
         dm = self.trainer.datamodule
-        if dm is None or not hasattr(dm, "split_scenes"):
-            raise RuntimeError("RobotIntentLightningModule needs a TrajectoryDataModule (its split, obs_len, horizon, dt)")
-        if getattr(dm, "source", "eth_ucy") != "eth_ucy":
-            raise RuntimeError("the robot model is fitted from recordings (data.source=eth_ucy): it needs the crowd around each walker")
+        if dm is None or not hasattr(dm, "training_recordings"):
+            raise RuntimeError("RobotIntentLightningModule needs a TrajectoryDataModule (its recordings, split, obs_len, horizon, dt)")
+        if getattr(dm, "source", "eth_ucy") == "synthetic":
+            raise RuntimeError("the robot model is fitted from recordings (data.logs or the ETH/UCY preset): it needs the crowd around each walker")
         planner = self.model.planner
         if int(planner.horizon) != int(dm.horizon) or abs(float(planner.dt) - float(dm.dt)) > 1e-12:
             raise ValueError(
                 f"the planner plans horizon={planner.horizon} at dt={planner.dt}, the data module has horizon={dm.horizon}, dt={dm.dt}"
             )
         hp = self.hparams
-        self.scenes = dm.split_scenes()[0]
+        dm.setup("fit")
+        recordings = dm.training_recordings()
+        self.scenes = list(recordings)
         self.problems = recorded_problems(
-            self.scenes, data_root(dm.data_root), int(dm.obs_len), int(dm.horizon), float(dm.dt),
+            recordings, int(dm.obs_len), int(dm.horizon), float(dm.dt),
             max_problems=int(hp.max_problems), max_people=int(hp.max_people), min_speed=float(hp.min_speed),
             speed_window=int(hp.speed_window), seed=int(hp.seed),
         )
@@ -276,7 +277,7 @@ class ExportRobotModel(pl.Callback):
         meta: dict[str, Any] = {"train_scenes": list(pl_module.scenes), "fit": dict(pl_module.fit_result)}
         dm = getattr(trainer, "datamodule", None)
         if dm is not None:
-            meta["test_scenes"] = list(dm.split_scenes()[1])
+            meta["test_scenes"] = list(dm.describe()["test_scenes"])
             meta["obs_len"], meta["horizon"], meta["dt"] = int(dm.obs_len), int(dm.horizon), float(dm.dt)
         meta["hparams"] = dict(pl_module.hparams)
         meta["fit"].pop("fit_seconds", None)  # not reproducible: kept out of the file

@@ -201,3 +201,31 @@ def test_gsc_train_fit_on_logs_writes_the_checkpoint_and_a_model_card(lab_logs, 
 
     ade = float(mixture_metrics(model.predict(dm.test.obs, 6), dm.test.fut)["ade"].mean())
     assert f"| this model (most likely mode) | {ade:.3f} |" in card
+
+
+@pytest.mark.filterwarnings("ignore:`LightningModule.configure_optimizers` returned `None`:UserWarning")  # the fit is its own
+def test_the_robot_belief_trains_on_logs_too_and_never_sees_the_test_part(lab_logs, tmp_path, monkeypatch):
+    from gsc_torch.models.robot_checkpoint import read_robot_checkpoint
+    from gsc_torch.training import build_cli
+
+    dm = TrajectoryDataModule(logs=[str(lab_logs / "*.csv")], split="time", test_fraction=0.25, horizon=6)
+    dm.setup()
+    recs = dm.training_recordings()
+    assert list(recs) == ["day0", "day1", "day2"]
+    for (name, [rec]), r in zip(recs.items(), dm.recordings):
+        t_min = min(tr.t[0] for tr in rec.tracks.values())
+        assert max(tr.t[-1] for tr in rec.tracks.values()) <= rec.meta["cut_at"] + 1e-9 and rec.meta["cut_at"] > t_min
+    loo = TrajectoryDataModule(logs=[str(lab_logs / "*.csv")], test_logs=["day2"])
+    loo.setup()
+    assert list(loo.training_recordings()) == ["day0", "day1"]
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr("sys.argv", ["gsc-train"])
+    monkeypatch.setenv("JSONARGPARSE_DEPRECATION_WARNINGS", "off")
+    recipe = Path(__file__).resolve().parents[2] / "training" / "robot_loo.yaml"
+    out = tmp_path / "robot.pt"
+    build_cli(["fit", f"--config={recipe}", f"--data.logs=[{lab_logs}/*.csv]", "--data.test_logs=[day2]",
+               "--trainer.logger=false", f"--trainer.callbacks.path={out}", "--model.max_problems=40"])
+    ck = read_robot_checkpoint(out)
+    assert ck["meta"]["train_scenes"] == ["day0", "day1"] and ck["meta"]["test_scenes"] == ["day2"]
+    assert all(v > 0 for v in ck["fitted"].values())
