@@ -13,7 +13,7 @@ from .mixture import GaussianMixture, block_diag_blocks, flatten_trajectory, unf
 from .modes import ModeSearchResult, find_modes
 from .product import DeltaProductTerms, delta_product, delta_product_terms
 
-__version__ = "0.2.0"
+__version__ = "0.3.0"
 
 __all__ = [
     "Arbiter",
