@@ -10,7 +10,7 @@ be put on the grid is counted, never dropped silently (:class:`ResampleSummary`)
 :func:`check_walking_speeds` catches the unit mistakes that make a dataset silently useless
 (millimetres read as metres: walking at 1,000 m/s).
 
-Shapes: a track has ``N`` samples ``t [N]``, ``xy [N, 2]`` (seconds, metres).
+Shapes: a track has ``N`` samples ``t (N)``, ``xy (N x 2)`` (seconds, metres).
 """
 
 from __future__ import annotations
