@@ -239,16 +239,10 @@ class GSCArbiter(Arbiter):
         human, robot = pw.human, pw.robot
         Kh, Kr = pw.log_coefficient.shape[-2:]
         D = human.event_size
-        K = Kh * Kr
         log_coef = pw.log_coefficient.flatten(-2)
         active_h = torch.isfinite(human.logits).sum(-1)
         active_r = torch.isfinite(robot.logits).sum(-1)
-        if self.k is None:
-            k = min(Kh, Kr)
-            n_keep = torch.minimum(active_h, active_r)
-        else:
-            k = min(self.k, K)
-            n_keep = torch.clamp(active_h * active_r, max=k)
+        k, n_keep = self._kept(Kh, Kr, active_h, active_r)
         top, idx = torch.topk(log_coef, k, dim=-1)
         used = torch.arange(k, device=idx.device) < n_keep.unsqueeze(-1)
         top = top.masked_fill(~used, float("-inf"))
@@ -285,6 +279,13 @@ class GSCArbiter(Arbiter):
         command = torch.where(stop.unsqueeze(-1), resolve_hold(hold, command, human, robot), command)
         return ArbitrationResult(command, joint, stop, pruned, pairs, log_evidence, agreement)
 
+    def _kept(self, Kh: int, Kr: int, active_h: torch.Tensor, active_r: torch.Tensor) -> tuple[int, torch.Tensor]:
+        """``(k, n_keep)``: pairs gathered (static) and kept per problem (Thm. V.2's N_min by default)."""
+        if self.k is None:
+            return min(Kh, Kr), torch.minimum(active_h, active_r)
+        k = min(self.k, Kh * Kr)
+        return k, torch.clamp(active_h * active_r, max=k)
+
     def _forward_2x2(
         self, human: GaussianMixture, robot: GaussianMixture, hold: torch.Tensor | None
     ) -> ArbitrationResult | None:
@@ -294,7 +295,6 @@ class GSCArbiter(Arbiter):
         batch = human.batch_shape
         P = batch.numel()
         Kh, Kr, C = human.num_components, robot.num_components, human.num_blocks
-        K = Kh * Kr
         hf, lwh = _cols(human, P)  # 6 Kh C P, Kh P
         rf, lwr = _cols(robot, P)
         terms = _pairwise_cols(hf, rf, lwh, lwr, self.coefficient)
@@ -303,12 +303,7 @@ class GSCArbiter(Arbiter):
         log_coef, log_norm, maha = terms  # K P
         active_h = torch.isfinite(lwh).sum(0)
         active_r = torch.isfinite(lwr).sum(0)
-        if self.k is None:
-            k = min(Kh, Kr)
-            n_keep = torch.minimum(active_h, active_r)
-        else:
-            k = min(self.k, K)
-            n_keep = torch.clamp(active_h * active_r, max=k)
+        k, n_keep = self._kept(Kh, Kr, active_h, active_r)
         top, idx = torch.topk(log_coef, k, dim=0)  # k P
         used = torch.arange(k, device=idx.device).unsqueeze(-1) < n_keep
         top = top.masked_fill(~used, float("-inf"))

@@ -13,6 +13,8 @@ from gsc_torch.data import Recording, Track, find_data_root, load_scene
 from gsc_torch.data.logs import LogSpec, load_logs
 from gsc_torch.data.resample import RecordingWarning, check_walking_speeds, resample_recording, warn_short
 
+from ..conversions import zara_as_lab_csv
+
 
 def _rec(*tracks: Track) -> Recording:
     return Recording("r", "r.csv", {t.agent_id: t for t in tracks})
@@ -67,24 +69,6 @@ def test_log_specs_check_their_settings_and_paths(tmp_path):
         load_logs([LogSpec(path=str(tmp_path / "none.csv"))], 0.4)
 
 
-def _zara1_as_lab_csv(path, rec: Recording) -> None:
-    """zara1 at 10 Hz (linear between annotations 0.4 s apart), millimetres, columns y, id, stamp, x."""
-    rows = []
-    for aid, tr in rec.tracks.items():
-        t, xy = tr.t, tr.xy
-        for k in range(len(t)):
-            rows.append((t[k], aid, xy[k, 0], xy[k, 1]))
-            if k + 1 < len(t) and abs(t[k + 1] - t[k] - 0.4) < 1e-6:
-                for f in (0.25, 0.5, 0.75):
-                    p = xy[k] + f * (xy[k + 1] - xy[k])
-                    rows.append((t[k] + f * 0.4, aid, p[0], p[1]))
-    rows.sort(key=lambda r: (r[0], r[1]))
-    with open(path, "w") as f:
-        f.write("py_mm,person,stamp,px_mm\n")
-        for t, aid, x, y in rows:
-            f.write(f"{1000 * y:.6f},{aid},{t:.6f},{1000 * x:.6f}\n")
-
-
 @pytest.mark.realdata
 def test_a_converted_real_recording_gives_the_native_episodes_and_beliefs(tmp_path):
     from gsc_torch.evaluation import ConstantTurnHumanModel, CrowdReplayScenario, DetourRobotModel, RunContext
@@ -92,7 +76,7 @@ def test_a_converted_real_recording_gives_the_native_episodes_and_beliefs(tmp_pa
     root = find_data_root()
     native_rec = load_scene("zara1", root)[0]
     csv = tmp_path / "lab.csv"
-    _zara1_as_lab_csv(csv, native_rec)
+    zara_as_lab_csv(csv, native_rec)
     spec = {"path": str(csv), "name": "lab", "unit_scale": 0.001,
             "reader": {"columns": {"t": "stamp", "agent": "person", "x": "px_mm", "y": "py_mm"}}}
     kw = dict(stride=10, max_episodes_per_scene=None, robot_goal="destinations")
