@@ -35,6 +35,7 @@ import torch
 from lightning.pytorch.utilities.rank_zero import rank_zero_info
 
 from ..data import crowd_window, extract_windows
+from ..geometry import point_at_arc_length
 from ..models import RobotIntentModel
 from ..models.robot_checkpoint import save_robot_checkpoint
 
@@ -106,17 +107,9 @@ def recorded_problems(
 def _retime(paths: torch.Tensor, start: torch.Tensor, speed: torch.Tensor, dt: float) -> torch.Tensor:
     """Paths ``(B x T x 2)`` from ``start (B x 2)`` re-sampled by arc length at ``speed (B) * k dt``
     (stopping at their end): the route kept, the timing the walker's."""
-    B, T, _ = paths.shape
+    T = paths.shape[1]
     pts = torch.cat([start[:, None], paths], 1)  # B T+1 2
-    seg = (pts[:, 1:] - pts[:, :-1]).norm(dim=-1)  # B T
-    cum = torch.cat([seg.new_zeros(B, 1), seg.cumsum(-1)], -1)  # B T+1
-    s = (speed[:, None] * dt * torch.arange(1, T + 1, dtype=paths.dtype)).minimum(cum[:, -1:])  # B T
-    k = torch.searchsorted(cum.contiguous(), s.contiguous(), right=True).clamp(1, T)  # segment k-1 -> k
-    s0, s1 = cum.gather(1, k - 1), cum.gather(1, k)
-    frac = ((s - s0) / (s1 - s0).clamp_min(1e-12)).clamp(0.0, 1.0)[..., None]
-    p0 = pts.gather(1, (k - 1)[..., None].expand(B, T, 2))
-    p1 = pts.gather(1, k[..., None].expand(B, T, 2))
-    return p0 + frac * (p1 - p0)
+    return point_at_arc_length(pts, speed[:, None] * dt * torch.arange(1, T + 1, dtype=paths.dtype), eps=1e-12)
 
 
 class RobotIntentLightningModule(pl.LightningModule):
