@@ -4,9 +4,7 @@ r"""The human intent model: a GP mixture over future trajectories (paper Eq. III
 :math:`p(\mathbf h \mid \mathbf z^h_{1:t}) = \sum_k w_k(\mathbf z)\, \mathcal N(\mathbf h \mid \mu_k, \Sigma_k)`,
 a :class:`~gsc_torch.GaussianMixture` over the next ``T`` positions, batched over agents.
 
-The base GP (the Kalman floor)
-------------------------------
-Per channel (x, y independent) the position is a GP in time with the nearly-constant-velocity
+**The base GP (the Kalman floor).** Per channel (x, y independent) the position is a GP in time with the nearly-constant-velocity
 kernel (:class:`~gsc_torch.models.human_kalman.IntegratedWienerKernel`: a once-integrated Wiener
 process of intensity ``q`` with the initial-state prior ``N((p_ref, 0), diag(pos_var, vel_var))``
 at the first slot) and annotation noise ``r``: with one ``(q, r)`` this is exactly the Kalman
@@ -19,9 +17,7 @@ prefix, ``p(j | z) ∝ N(z | p_ref, K + r_j I)``; ``q`` is one fitted value
 the prefixes under that level mixture). The base prediction is the level-averaged posterior,
 moment-matched per channel (mean ``mu``, covariance ``C_c``, velocity ``v`` at the last slot).
 
-Intention modes (learned)
--------------------------
-Mode ``k`` displaces the base mean in the heading frame of ``v`` by ``s R(theta) c_k(tau)``, ``s = |v|``
+**Intention modes (learned).** Mode ``k`` displaces the base mean in the heading frame of ``v`` by ``s R(theta) c_k(tau)``, ``s = |v|``
 (offsets in seconds: a turn or a slow-down of a walker moves them in proportion to their speed),
 scales the base covariance by ``g_k >= 1`` (the Kalman floor) and adds a random velocity change at the last slot,
 ``delta v ~ N(0, (a_k + b_k s²) I)``: ``Sigma_k = g_k C_c + (a_k + b_k s²) tau tau^T`` (uncertainty
@@ -31,9 +27,7 @@ acceleration of a quadratic fit to the prefix): ``w = softmax(W phi + b)``. Offs
 variances and the head are fitted together by the mixture NLL of the true futures given the
 prefixes (:mod:`gsc_torch.models.human.fitting`, full-batch L-BFGS).
 
-Goal modes (off unless asked for)
----------------------------------
-With a goal set (``goals`` or a ``scene`` whose goals were stored), goal-directed modes are added
+**Goal modes (off unless asked for).** With a goal set (``goals`` or a ``scene`` whose goals were stored), goal-directed modes are added
 as before: moving at the current speed towards goal ``g`` (velocity blended with time constant
 ``goal_blend_time``), prior mass ``goal_rate`` and a von Mises heading likelihood of
 concentration ``kappa``; they use the covariance of mode 0. On leave-one-scene-out ETH/UCY they
