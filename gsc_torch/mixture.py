@@ -21,7 +21,7 @@ operation downstream gives it zero weight.
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from typing import Any, Iterable, Sequence
 
 import torch
 import torch.utils._pytree as pytree
@@ -395,18 +395,19 @@ class GaussianMixture:
         if len(index) > self._batch_ndim:
             raise IndexError(f"too many indices for batch shape {tuple(self.batch_shape)}")
         pick = lambda t: None if t is None else t[index]  # noqa: E731
-        return GaussianMixture._raw(pick(self._logits), pick(self._loc), pick(self._cov), pick(self._tril))
+        return GaussianMixture._raw(self._logits[index], self._loc[index], pick(self._cov), pick(self._tril))
 
     def expand(self, batch_shape: Sequence[int]) -> "GaussianMixture":
         """Broadcast to ``batch_shape`` (views, no copies)."""
         bs = torch.Size(batch_shape)
         ex = lambda t, e: None if t is None else t.expand(bs + t.shape[-e:])  # noqa: E731
-        return GaussianMixture._raw(ex(self._logits, 1), ex(self._loc, 2), ex(self._cov, 4), ex(self._tril, 4))
+        logits, loc = self._logits.expand(bs + self._logits.shape[-1:]), self._loc.expand(bs + self._loc.shape[-2:])
+        return GaussianMixture._raw(logits, loc, ex(self._cov, 4), ex(self._tril, 4))
 
     def to(self, *args: Any, **kwargs: Any) -> "GaussianMixture":
         """``torch.Tensor.to`` applied to every tensor."""
         cv = lambda t: None if t is None else t.to(*args, **kwargs)  # noqa: E731
-        return GaussianMixture._raw(cv(self._logits), cv(self._loc), cv(self._cov), cv(self._tril))
+        return GaussianMixture._raw(self._logits.to(*args, **kwargs), self._loc.to(*args, **kwargs), cv(self._cov), cv(self._tril))
 
     def to_dense(self) -> "GaussianMixture":
         """The same mixture with one dense ``D x D`` block per component."""
@@ -425,7 +426,7 @@ def _flatten(gm: GaussianMixture) -> tuple[list[torch.Tensor], None]:
     return [gm.logits, gm.loc, gm.block_covariance, gm.block_scale_tril], None
 
 
-def _unflatten(children: Sequence[torch.Tensor], context: None) -> GaussianMixture:
+def _unflatten(children: Iterable[torch.Tensor], context: Any) -> GaussianMixture:
     logits, loc, cov, tril = children
     return GaussianMixture._raw(logits, loc, cov, tril)
 

@@ -412,7 +412,7 @@ def _cols_step(x1: torch.Tensor, x2: torch.Tensor, p: _Cols) -> tuple[torch.Tens
 
 def _cols_newton_step(
     x1: torch.Tensor, x2: torch.Tensor, p: _Cols, beta: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """For one 2 x 2 block (``C = 1``), the increments of the points that mean-shift approaches
     slowly: the Newton increment on ``log p`` where the Hessian is negative definite, else the
     mean-shift increment stretched by ``beta (N)`` (doubled while the stretched steps climb: a

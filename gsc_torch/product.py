@@ -191,7 +191,9 @@ def _blend_soa(
     return torch.stack([s1, s2], -1), cov, torch.stack([rx, ry], -1)
 
 
-def _blend_entries(hs: Sequence[torch.Tensor], rs: Sequence[torch.Tensor]) -> tuple[tuple[torch.Tensor, ...], ...]:
+def _blend_entries(
+    hs: torch.Tensor | Sequence[torch.Tensor], rs: torch.Tensor | Sequence[torch.Tensor]
+) -> tuple[tuple[torch.Tensor, ...], ...]:
     """The blend of 2 x 2 blocks from the pairs' entries ``hs, rs (5 x ...)`` (``a, b, c, x, y``):
     the shift ``Σ_r S^{-1} Δ`` as ``(s1, s2)``, the covariance ``Σ_h S^{-1} Σ_r`` (symmetrised) as
     ``(c11, c12, c22)`` and the robot mean ``(x, y)``.

@@ -187,8 +187,8 @@ def plot_reliability(
     ax.plot([0, 1], [0, 1], color="0.6", lw=1, ls="--", label="calibrated")
     for name, (grid, cov) in curves.items():
         ax.plot(grid.tolist(), cov.tolist(), marker="o", ms=3, lw=1.5, label=name)
-    for p in NOMINAL:
-        ax.axvline(p, color="0.85", lw=0.8)
+    for level in NOMINAL:
+        ax.axvline(level, color="0.85", lw=0.8)
     ax.set_xlim(0, 1)
     ax.set_ylim(0, 1)
     ax.set_xlabel("nominal HDR mass")

@@ -23,7 +23,7 @@ Both use the same GP-style time covariance (:func:`trajectory_covariance`).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import torch
 from torch import nn
@@ -276,5 +276,5 @@ class HumanCheckpoint(nn.Module):
 
     def predict(self, obs: torch.Tensor, horizon: int = 12, scene: str | None = None) -> GaussianMixture:
         with torch.no_grad():
-            kw = {} if scene is None else {"scene": scene}
+            kw: dict[str, Any] = {} if scene is None else {"scene": scene}
             return self.model.predict(obs, horizon=horizon, **kw)

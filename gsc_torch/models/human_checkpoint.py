@@ -130,7 +130,7 @@ def model_from_dict(data: Any, path: Any = "<dict>", map_location: str | torch.d
         if not bool(torch.isfinite(g).all()) or bool(torch.isnan(lp).any()):
             raise _fail(path, f"scene_goals[{scene!r}] holds NaN or inf")
         model.scene_goals[str(scene)] = (g.to(torch.float64), lp.to(torch.float64))
-    model.checkpoint_meta = dict(data.get("meta", {}))  # type: ignore[attr-defined]
+    model.checkpoint_meta = dict(data.get("meta", {}))
     # no .eval(): the model has no train/eval-dependent layers, and gpytorch constraints share
     # one transform module between all kernels, so eval() here would flip it for every model
     return model.to(map_location)

@@ -50,8 +50,8 @@ def check_observations(obs: torch.Tensor) -> torch.Tensor:
         raise ValueError(f"obs contains inf at [agent {bad[0]}, step {bad[1]}]; mark a missing row with NaN")
     valid = ~torch.isnan(obs).any(-1)
     if obs.shape[0] and not bool(valid.any(-1).all()):
-        bad = int((~valid.any(-1)).nonzero()[0, 0])
-        raise ValueError(f"obs[{bad}] has no valid (finite) observation")
+        row = int((~valid.any(-1)).nonzero()[0, 0])
+        raise ValueError(f"obs[{row}] has no valid (finite) observation")
     return valid
 
 

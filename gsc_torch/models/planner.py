@@ -293,6 +293,7 @@ class HomotopyPlanner(nn.Module):
         seed: int = 0,
     ) -> None:
         super().__init__()
+        v: float  # the settings checked below: ints, then floats
         for name, v in (("horizon", horizon), ("num_candidates", num_candidates), ("max_classes", max_classes)):
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be a positive int, got {v!r}")

@@ -21,6 +21,7 @@ from typing import Any
 
 import lightning.pytorch as pl
 import torch
+from lightning.fabric.utilities.data import AttributeDict
 
 from ..mixture import GaussianMixture
 from ..models.human import HumanIntentModel, TrainingStatistics, fit_base_noise, init_modes, mixture_nll, precompute
@@ -79,6 +80,8 @@ class HumanIntentLightningModule(pl.LightningModule):
         seed: seed of the k-means generators.
     """
 
+    hparams: AttributeDict  # what save_hyperparameters() stores (Lightning declares AttributeDict | MutableMapping)
+
     def __init__(
         self,
         model: HumanIntentModel | None = None,
@@ -124,7 +127,7 @@ class HumanIntentLightningModule(pl.LightningModule):
 
     def setup(self, stage: str) -> None:
         if stage == "fit":
-            dm = self.trainer.datamodule
+            dm = self.trainer.datamodule  # type: ignore[attr-defined]  # Lightning sets it; Trainer does not declare it
             if dm is None or getattr(dm, "train", None) is None:
                 raise RuntimeError("HumanIntentLightningModule needs a TrajectoryDataModule (set up) to fit")
             self.fit_statistics(dm)
@@ -200,7 +203,8 @@ class HumanIntentLightningModule(pl.LightningModule):
     def configure_callbacks(self) -> list[pl.Callback]:
         from .checkpoint import ExportHumanModel
 
-        if any(isinstance(cb, ExportHumanModel) for cb in self.trainer.callbacks):
+        # Trainer.callbacks: set by Lightning's callback connector, not declared on the class
+        if any(isinstance(cb, ExportHumanModel) for cb in self.trainer.callbacks):  # type: ignore[attr-defined]
             return []
         return [ExportHumanModel()]
 

@@ -32,6 +32,7 @@ from typing import Any, NamedTuple
 
 import lightning.pytorch as pl
 import torch
+from lightning.fabric.utilities.data import AttributeDict
 from lightning.pytorch.utilities.rank_zero import rank_zero_info
 
 from ..data import crowd_window, extract_windows
@@ -133,6 +134,8 @@ class RobotIntentLightningModule(pl.LightningModule):
     nothing). Logged: the fitted values and the fit's diagnostics (``robot_*``).
     """
 
+    hparams: AttributeDict  # what save_hyperparameters() stores (Lightning declares AttributeDict | MutableMapping)
+
     def __init__(
         self,
         model: RobotIntentModel | None = None,
@@ -159,7 +162,7 @@ class RobotIntentLightningModule(pl.LightningModule):
     def setup(self, stage: str) -> None:
         if stage != "fit" or self.problems is not None:
             return
-        dm = self.trainer.datamodule
+        dm = self.trainer.datamodule  # type: ignore[attr-defined]  # Lightning sets it; Trainer does not declare it
         if dm is None or not hasattr(dm, "training_recordings"):
             raise RuntimeError("RobotIntentLightningModule needs a TrajectoryDataModule (its recordings, split, obs_len, horizon, dt)")
         if getattr(dm, "source", "eth_ucy") == "synthetic":
@@ -243,7 +246,8 @@ class RobotIntentLightningModule(pl.LightningModule):
         return None  # the fits run their own L-BFGS (gsc_torch.models.fitting.minimize)
 
     def configure_callbacks(self) -> list[pl.Callback]:
-        if any(isinstance(cb, ExportRobotModel) for cb in self.trainer.callbacks):
+        # Trainer.callbacks: set by Lightning's callback connector, not declared on the class
+        if any(isinstance(cb, ExportRobotModel) for cb in self.trainer.callbacks):  # type: ignore[attr-defined]
             return []
         return [ExportRobotModel()]
 

@@ -147,6 +147,12 @@ class HumanIntentModel(nn.Module):
         24
     """
 
+    kappa: torch.Tensor
+    goal_rate: torch.Tensor
+    fitted: torch.Tensor
+    level_r: torch.Tensor
+    checkpoint_meta: dict[str, Any]  # set when loaded from a checkpoint (human_checkpoint.model_from_dict)
+
     def __init__(
         self,
         obs_len: int = 8,
@@ -196,7 +202,7 @@ class HumanIntentModel(nn.Module):
         self.kernel.q = self.q_init
         #: scene name -> (goals (G x 2), log prior (G,)), float64; see :meth:`set_scene_goals`.
         self.scene_goals: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}
-        self._solve_cache: dict[tuple[int, int], dict[str, torch.Tensor]] = {}
+        self._solve_cache: dict[tuple[int, int, float], dict[str, torch.Tensor]] = {}
 
     # ------------------------------------------------------------------ configuration
     @property
