@@ -1,5 +1,6 @@
-# pre-commit install   (then every commit runs the lint that .ci/run checks)
-# mypy is configured in pyproject.toml (`mypy`) but not yet enforced: it still reports errors.
+# pre-commit install   (then every commit runs the lint and the type check that .ci/run checks)
+# Both hooks run the tools of the active environment (pip install -e ".[test]"). mypy checks the
+# whole package (its configuration in pyproject.toml), not the staged files alone.
 repos:
   - repo: local
     hooks:
@@ -8,3 +9,10 @@ repos:
         entry: ruff check
         language: system
         types: [python]
+      - id: mypy
+        name: mypy gsc_torch
+        entry: mypy gsc_torch
+        language: system
+        types: [python]
+        files: ^gsc_torch/
+        pass_filenames: false
