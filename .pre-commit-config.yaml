@@ -1,4 +1,4 @@
-# pre-commit install   (then every commit runs the lint and the type check that .ci/run checks)
+# pre-commit install   (then every commit runs the lint, the formatter and the type check that .ci/run checks)
 # Both hooks run the tools of the active environment (pip install -e ".[test]"). mypy checks the
 # whole package (its configuration in pyproject.toml), not the staged files alone.
 repos:
@@ -7,6 +7,11 @@ repos:
       - id: ruff
         name: ruff check
         entry: ruff check
+        language: system
+        types: [python]
+      - id: ruff-format
+        name: ruff format
+        entry: ruff format
         language: system
         types: [python]
       - id: mypy

@@ -199,9 +199,7 @@ def naive_arbitrate(
 
 
 # -------------------------------------------------------------------------------------- timing
-def time_group(
-    fns: dict[str, Callable[[], Any]], budget_s: float, min_samples: int = 3, max_samples: int = 500
-) -> dict[str, float]:
+def time_group(fns: dict[str, Callable[[], Any]], budget_s: float, min_samples: int = 3, max_samples: int = 500) -> dict[str, float]:
     """Median seconds per call of each function, sampled round-robin (side by side).
 
     Each function gets a warm-up call, then the functions take turns, one sample each (a sample
@@ -465,9 +463,7 @@ def _memory_run(args: argparse.Namespace, B: int, cfg: tuple[int, int, int, str,
     return json.loads(p.stdout.strip().splitlines()[-1])
 
 
-def measure_memory(
-    args: argparse.Namespace, configs: list[tuple[int, int, int, str, str]], modes: tuple[str, ...]
-) -> list[dict[str, Any]]:
+def measure_memory(args: argparse.Namespace, configs: list[tuple[int, int, int, str, str]], modes: tuple[str, ...]) -> list[dict[str, Any]]:
     """``modes``: "auto" (the core's default chunking), "1024" (chunk_size=1024), "off" (chunk_size=B).
 
     At B = 1024, "1024" and "off" are the same single chunk, so that run is shared.
@@ -575,18 +571,33 @@ def render(headers: list[str], body: list[list[str]], markdown: bool) -> str:
 
 
 def memory_table(mem: list[dict[str, Any]], markdown: bool) -> str:
-    headers = ["dtype", "K_h×K_r", "D", "cov", "chunking", "inputs MiB (16384)", "result MiB (16384)",
-               "peak growth MiB B=1024", "peak growth MiB B=16384", "growth ratio", "s (16384)"]
+    headers = [
+        "dtype",
+        "K_h×K_r",
+        "D",
+        "cov",
+        "chunking",
+        "inputs MiB (16384)",
+        "result MiB (16384)",
+        "peak growth MiB B=1024",
+        "peak growth MiB B=16384",
+        "growth ratio",
+        "s (16384)",
+    ]
     body = []
     for m in mem:
         a, b = m["res"][1024], m["res"][16384]
         if "error" in a or "error" in b:
-            body.append([m["dtype"], f"{m['Kh']}×{m['Kr']}", str(m["D"]), m["layout"], m["chunk"]]
-                        + ["error: " + (a.get("error") or b.get("error"))] + ["–"] * 5)
+            body.append(
+                [m["dtype"], f"{m['Kh']}×{m['Kr']}", str(m["D"]), m["layout"], m["chunk"]]
+                + ["error: " + (a.get("error") or b.get("error"))]
+                + ["–"] * 5
+            )
             continue
         exact = "" if a["exact"] and b["exact"] else " (≥)"
         chunk = {"auto": "default" if b["chunking"] else "none in core", "off": "off (chunk_size=B)"}.get(
-            m["chunk"], f"chunk_size={m['chunk']}")
+            m["chunk"], f"chunk_size={m['chunk']}"
+        )
         body.append(
             [
                 m["dtype"],
@@ -625,8 +636,12 @@ def soa_closed_form(h: dict[str, torch.Tensor], r: dict[str, torch.Tensor]) -> t
     l22 = (c - l21 * l21).sqrt()
     z1 = dx / l11
     z2 = (dy - l21 * z1) / l22
-    logc = (torch.log_softmax(h["logits"], -1).unsqueeze(-1) + torch.log_softmax(r["logits"], -1).unsqueeze(-2)
-            - 0.5 * (z1 * z1 + z2 * z2) - torch.log(l11 * l22))
+    logc = (
+        torch.log_softmax(h["logits"], -1).unsqueeze(-1)
+        + torch.log_softmax(r["logits"], -1).unsqueeze(-2)
+        - 0.5 * (z1 * z1 + z2 * z2)
+        - torch.log(l11 * l22)
+    )
     best = logc.flatten(-2).argmax(-1, keepdim=True)
     pick = lambda t: t.flatten(-2).gather(-1, best).squeeze(-1)  # noqa: E731
     # blended mean of the best pair: μ_r + Σ_r S^{-1} Δ with S^{-1} Δ = L^{-T} z
@@ -676,8 +691,7 @@ def anchors(args: argparse.Namespace) -> None:
             if compiled is not None:
                 compiled(h, r)
                 group["compiled"] = lambda: compiled(h, r)
-                print(f"#   torch.compile(GSCArbiter(), fullgraph=True): {time.perf_counter() - t0:.1f} s to compile",
-                      flush=True)
+                print(f"#   torch.compile(GSCArbiter(), fullgraph=True): {time.perf_counter() - t0:.1f} s to compile", flush=True)
             program = torch.export.export(default, (h, r)).module()
             group["exported"] = lambda: program(h, r)
         if args.aoti:
@@ -698,8 +712,11 @@ def anchors(args: argparse.Namespace) -> None:
         add(cfg, "validated construction (both)", secs["construct"], 1, "naive", secs["construct"] / nv)
         add(cfg, "GSCArbiter(argmax='coefficient')", secs["coef"], 1, "naive", secs["coef"] / nv)
         add(cfg, "GSCArbiter() default, eager", secs["default"], 1, "naive", secs["default"] / nv)
-        for key, name in (("compiled", "default, torch.compile fullgraph"), ("exported", "default, torch.export module"),
-                          ("aoti", "default, AOTInductor package")):
+        for key, name in (
+            ("compiled", "default, torch.compile fullgraph"),
+            ("exported", "default, torch.export module"),
+            ("aoti", "default, AOTInductor package"),
+        ):
             if key in secs:
                 add(cfg, name, secs[key], 1, "naive", secs[key] / nv)
 
@@ -708,16 +725,19 @@ def anchors(args: argparse.Namespace) -> None:
         hs, rs = make_problems(args.seed, B, 4, 4, 2)
         kh, kr = to_torch(hs, "float32", "dense", False), to_torch(rs, "float32", "dense", False)
         h, r = GaussianMixture(**kh), GaussianMixture(**kr)
-        secs = time_group({"soa": lambda: soa_closed_form(kh, kr), "coef": lambda: coef(h, r),
-                           "default": lambda: default(h, r)}, args.budget)
+        secs = time_group(
+            {"soa": lambda: soa_closed_form(kh, kr), "coef": lambda: coef(h, r), "default": lambda: default(h, r)}, args.budget
+        )
         cfg = f"float32 B={B} 4×4 D=2"
         add(cfg, "SoA closed form, plain torch", secs["soa"], B, "SoA", 1.0)
         add(cfg, "GSCArbiter(argmax='coefficient')", secs["coef"], B, "SoA", secs["coef"] / secs["soa"])
         add(cfg, "GSCArbiter() default", secs["default"], B, "coef", secs["default"] / secs["coef"])
         res = find_modes(coef(h, r).joint)
         it2 = res.point_iterations.double()
-        iters_d2 = (f"{cfg}: mean-shift iterations per start: median {it2.median():.0f}, mean {it2.mean():.1f}, "
-                    f"max {int(it2.max())}, at the cap ({100}) {(it2 >= 100).double().mean():.2%}")
+        iters_d2 = (
+            f"{cfg}: mean-shift iterations per start: median {it2.median():.0f}, mean {it2.mean():.1f}, "
+            f"max {int(it2.max())}, at the cap ({100}) {(it2 >= 100).double().mean():.2%}"
+        )
 
         # D = 40 (2 blocks of 20x20), 4x4, B = 1024, float32
         B = 1024 if not args.quick else 256
@@ -725,12 +745,15 @@ def anchors(args: argparse.Namespace) -> None:
         kh, kr = to_torch(hs, "float32", "block", False), to_torch(rs, "float32", "block", False)
         h, r = GaussianMixture(**kh), GaussianMixture(**kr)
         hc, rc = kh["block_covariance"], kr["block_covariance"]
-        secs = time_group({
-            "chol": lambda: torch.linalg.cholesky_ex(hc.unsqueeze(-4) + rc.unsqueeze(-5)),
-            "coef": lambda: coef(h, r),
-            "default": lambda: default(h, r),
-            "construct": lambda: (GaussianMixture(**kh), GaussianMixture(**kr)),
-        }, args.budget)
+        secs = time_group(
+            {
+                "chol": lambda: torch.linalg.cholesky_ex(hc.unsqueeze(-4) + rc.unsqueeze(-5)),
+                "coef": lambda: coef(h, r),
+                "default": lambda: default(h, r),
+                "construct": lambda: (GaussianMixture(**kh), GaussianMixture(**kr)),
+            },
+            args.budget,
+        )
         cfg = f"float32 B={B} 4×4 D=40 block"
         add(cfg, "block Cholesky of the pair sums alone", secs["chol"], B, "chol", 1.0)
         add(cfg, "GSCArbiter(argmax='coefficient')", secs["coef"], B, "chol", secs["coef"] / secs["chol"])
@@ -738,8 +761,10 @@ def anchors(args: argparse.Namespace) -> None:
         add(cfg, "validated construction (both)", secs["construct"], B, "chol", secs["construct"] / secs["chol"])
         res = find_modes(coef(h, r).joint)
         it40 = res.point_iterations.double()
-        iters_d40 = (f"{cfg}: mean-shift iterations per start: median {it40.median():.0f}, mean {it40.mean():.1f}, "
-                     f"max {int(it40.max())}, at the cap ({100}) {(it40 >= 100).double().mean():.2%}")
+        iters_d40 = (
+            f"{cfg}: mean-shift iterations per start: median {it40.median():.0f}, mean {it40.mean():.1f}, "
+            f"max {int(it40.max())}, at the cap ({100}) {(it40 >= 100).double().mean():.2%}"
+        )
     headers = ["problem", "what", "µs", "prob/s", "anchor", "÷ anchor"]
     print(render(headers, lines, args.markdown))
     print(iters_d2)
@@ -749,20 +774,20 @@ def anchors(args: argparse.Namespace) -> None:
 
 # ---------------------------------------------------------------------------------------- main
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(
-        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true", help="B in {1, 1024}, K in {2x2, 4x4}, short budgets (< 1 min)")
     p.add_argument("--dtype", choices=["float32", "float64", "both"], default="both")
     p.add_argument("--markdown", action="store_true", help="print Markdown tables (for benchmarks/README.md)")
     p.add_argument("--threads", type=int, default=1, help="torch / BLAS threads (default 1, see module doc)")
-    p.add_argument("--budget", type=float, default=None,
-                   help="seconds of repeated calls per measurement (default 0.5; 0.1 with --quick); "
-                   "inf = no time-based sub-batches (--max-mib still applies)")
-    p.add_argument("--naive-n", type=int, default=None,
-                   help="problems the naive loop is timed on (default 64; 8 with --quick)")
-    p.add_argument("--max-mib", type=int, default=1024,
-                   help="working-set cap per measurement in MiB (larger batches are sub-batched)")
+    p.add_argument(
+        "--budget",
+        type=float,
+        default=None,
+        help="seconds of repeated calls per measurement (default 0.5; 0.1 with --quick); "
+        "inf = no time-based sub-batches (--max-mib still applies)",
+    )
+    p.add_argument("--naive-n", type=int, default=None, help="problems the naive loop is timed on (default 64; 8 with --quick)")
+    p.add_argument("--max-mib", type=int, default=1024, help="working-set cap per measurement in MiB (larger batches are sub-batched)")
     p.add_argument("--no-memory", action="store_true", help="skip the peak-RSS measurements")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--anchors-only", action="store_true", help="only the issue-8 anchor table (~1-2 min)")
@@ -807,29 +832,39 @@ def main(argv: list[str] | None = None) -> None:
         for B in Bs:  # ascending: a larger B reuses the per-problem cost measured at a smaller one
             r = bench.run_row(Row(dt, B, Kh, Kr, D, lay))
             rows.append(r)
-            print(f"#   {dt} B={B} K={Kh}x{Kr} D={D} {lay}: constr+coef {fmt(r.us['constr_coef'])} µs "
-                  f"({time.perf_counter() - t_start:.0f} s)", file=sys.stderr, flush=True)
+            print(
+                f"#   {dt} B={B} K={Kh}x{Kr} D={D} {lay}: constr+coef {fmt(r.us['constr_coef'])} µs "
+                f"({time.perf_counter() - t_start:.0f} s)",
+                file=sys.stderr,
+                flush=True,
+            )
     order = {d: i for i, d in enumerate(dtypes)}
     rows.sort(key=lambda r: (order[r.dtype], r.D, r.B, r.Kh, r.layout != "block"))
     print()
     print(render(HEADERS, table_rows(rows), args.markdown))
     print()
     sizes = {f"{r.dtype} {r.Kh}×{r.Kr} D={r.D}": r.naive_n for r in rows if r.B > 1}
-    print("µs = median latency of one call for all B problems; prob/s = B / latency; c+c = constr+coef; "
-          "×naive = naive µs / gsc_torch µs.")
-    print("* naive loop timed on n problems and extrapolated per problem; n = 1 for B = 1, else "
-          + ", ".join(f"{k}: {v}" for k, v in sizes.items()))
+    print("µs = median latency of one call for all B problems; prob/s = B / latency; c+c = constr+coef; ×naive = naive µs / gsc_torch µs.")
+    print(
+        "* naive loop timed on n problems and extrapolated per problem; n = 1 for B = 1, else "
+        + ", ".join(f"{k}: {v}" for k, v in sizes.items())
+    )
     short = {"construct": "construct", "delta": "δ", "coef": "coef", "constr_coef": "c+c", "mode": "mode"}
-    subs = [f"{r.dtype} B={r.B} {r.Kh}×{r.Kr} D={r.D} {r.layout}: "
-            + ", ".join(f"{short[m]} {n}" for m, n in r.sub.items()) for r in rows if r.sub]
+    subs = [
+        f"{r.dtype} B={r.B} {r.Kh}×{r.Kr} D={r.D} {r.layout}: " + ", ".join(f"{short[m]} {n}" for m, n in r.sub.items())
+        for r in rows
+        if r.sub
+    ]
     if subs:
         print("† timed on a sub-batch of that many problems and extrapolated linearly to B:")
         for line in subs:
             print(f"    {line}")
     checks = [r.check for r in rows if not math.isnan(r.check)]
     if checks:
-        print(f"check: GSCArbiter(coefficient='paper', argmax='coefficient') vs the naive loop, float64, up to 8 "
-              f"problems per row: max |Δ command| = {max(checks):.2e}")
+        print(
+            f"check: GSCArbiter(coefficient='paper', argmax='coefficient') vs the naive loop, float64, up to 8 "
+            f"problems per row: max |Δ command| = {max(checks):.2e}"
+        )
     nw = sum(r.warnings for r in rows)
     if nw:
         print(f"NumericalWarning (Cholesky jitter) raised {nw} time(s) in the first calls of the rows")
@@ -842,8 +877,10 @@ def main(argv: list[str] | None = None) -> None:
         print(f"\n# peak RSS growth of one GSCArbiter(argmax='coefficient') call ({elapsed:.0f} s)", flush=True)
         print(memory_table(measure_memory(args, configs, modes), args.markdown))
         print()
-        print("growth = VmHWM during the call - VmRSS before it (VmHWM reset through /proc/self/clear_refs; "
-              "(≥) = reset unavailable, a lower bound); inputs and their Cholesky factors are allocated before.")
+        print(
+            "growth = VmHWM during the call - VmRSS before it (VmHWM reset through /proc/self/clear_refs; "
+            "(≥) = reset unavailable, a lower bound); inputs and their Cholesky factors are allocated before."
+        )
     print(f"\n# total {time.perf_counter() - t_start:.0f} s")
 
 

@@ -35,8 +35,18 @@ def main(argv: list[str] | None = None) -> int:
     run_dir = Path(args.run_dir)
     shutil.rmtree(run_dir, ignore_errors=True)
     ev = build_evaluation(
-        ["--config", args.config, "--run_dir", str(run_dir), "--num_processes", str(args.processes),
-         "--plots", str(args.plots).lower(), "--progress", "true"]
+        [
+            "--config",
+            args.config,
+            "--run_dir",
+            str(run_dir),
+            "--num_processes",
+            str(args.processes),
+            "--plots",
+            str(args.plots).lower(),
+            "--progress",
+            "true",
+        ]
     )
     out = ev.run()
     wall = time.perf_counter() - t0

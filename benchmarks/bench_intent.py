@@ -138,8 +138,17 @@ def time_update(model, repeats: int = 2000) -> dict[str, float]:
     return {"update_us": 1e6 * statistics.median(times), "predict_us": 1e6 * statistics.median(full)}
 
 
-COLS = [("ade", "ADE", 7), ("fde", "FDE", 7), ("min_ade", "minADE", 8), ("min_fde", "minFDE", 8), ("nll", "NLL/st", 8),
-        ("ml_cov39", "ML39", 6), ("ml_cov86", "ML86", 6), ("mix_cov39", "mix39", 6), ("mix_cov86", "mix86", 6)]
+COLS = [
+    ("ade", "ADE", 7),
+    ("fde", "FDE", 7),
+    ("min_ade", "minADE", 8),
+    ("min_fde", "minFDE", 8),
+    ("nll", "NLL/st", 8),
+    ("ml_cov39", "ML39", 6),
+    ("ml_cov86", "ML86", 6),
+    ("mix_cov39", "mix39", 6),
+    ("mix_cov86", "mix86", 6),
+]
 
 
 def _row(label: str, r: dict[str, float]) -> str:
@@ -217,7 +226,9 @@ def main(argv: list[str] | None = None) -> int:
             }
         if args.goals and scene in ("eth", "hotel"):
             goal_rows[scene] = goal_inference(model, dm, scene, root)
-        print(f"... {scene}: {len(dm.train)} training windows, model {secs:.1f} s, Kalman filter {kf_secs:.1f} s", file=sys.stderr, flush=True)
+        print(
+            f"... {scene}: {len(dm.train)} training windows, model {secs:.1f} s, Kalman filter {kf_secs:.1f} s", file=sys.stderr, flush=True
+        )
 
     print("\nHuman intent beliefs, ETH/UCY leave-one-scene-out (eth = eth/obsmat.txt), obs 8 (3.2 s) -> 12 (4.8 s); metres")
     print("ADE/FDE: most likely mode; minADE/minFDE: best of the K <= 5 active modes; NLL/st: -log p(future) / 12;")
@@ -241,7 +252,9 @@ def main(argv: list[str] | None = None) -> int:
         print("eth with processed/biwi_eth.txt (the file published ETH/UCY tables use; it runs ~1.67x too fast), eth split's model:")
         for key, label in names.items():
             print(_row(f"biwi {label}" if key == "model" else f"  {label}", biwi[key]))
-    print("\nKalman filter noise fitted per split (q m^2/s^3, r m^2): " + ", ".join(f"{s} {q:.4f}/{r:.2e}" for s, (q, r) in kf_params.items()))
+    print(
+        "\nKalman filter noise fitted per split (q m^2/s^3, r m^2): " + ", ".join(f"{s} {q:.4f}/{r:.2e}" for s, (q, r) in kf_params.items())
+    )
     print("model training s per split: " + ", ".join(f"{s} {r['model']['train_s']:.1f}" for s, r in table.items()))
     if args.plot:
         from gsc_torch.evaluation.calibration import plot_reliability

@@ -38,13 +38,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("runs", nargs="+", help="run folders")
     ap.add_argument("--pooled", action="store_true", help="only the pooled (or single-scene) row of each scenario")
     ap.add_argument("--subset", default=None, help="'all' or 'both multimodal' (default: both)")
-    ap.add_argument("--deviation", action="store_true",
-                    help="excess-collision rate by quartile of μ (distance to the human's path), per arbiter, from episodes.jsonl")
+    ap.add_argument(
+        "--deviation",
+        action="store_true",
+        help="excess-collision rate by quartile of μ (distance to the human's path), per arbiter, from episodes.jsonl",
+    )
     args = ap.parse_args(argv)
     if args.deviation:
         return _deviation(args.runs)
-    print("| scenario | scene | subset | robot goal | episodes (pedestrians) | C_CSC % | C_GSC % | Δ pts [95% CI] | p "
-          "| excess coll. CSC / GSC % | freeze CSC / GSC % | GSC stops % | μ CSC / GSC (m) | both multimodal % |")
+    print(
+        "| scenario | scene | subset | robot goal | episodes (pedestrians) | C_CSC % | C_GSC % | Δ pts [95% CI] | p "
+        "| excess coll. CSC / GSC % | freeze CSC / GSC % | GSC stops % | μ CSC / GSC (m) | both multimodal % |"
+    )
     print("|" + "---|" * 14)
     for run in args.runs:
         tables = json.loads((Path(run) / "summary.json").read_text())
@@ -57,9 +62,11 @@ def main(argv: list[str] | None = None) -> int:
         for r in rows:
             f, x, z, m = r["failure"], r["excess_collision"], r["freeze"], r["mean_dist_human"]
             goal = goal_label(r)
-            print(f"| {r['scenario']} | {r['scene']} | {r['subset']} | {goal} | {r['n']} ({r['pedestrians']}) | {_p(f['mean_a'])} "
-                  f"| {_p(f['mean_b'])} | {_d(f)} | {_pv(f)} | {_p(x['mean_a'])} / {_p(x['mean_b'])} | {_p(z['mean_a'])} / {_p(z['mean_b'])} "
-                  f"| {_p(r['gsc_stop'])} | {m['mean_a']:.2f} / {m['mean_b']:.2f} | {_p(r['both_multimodal'])} |")
+            print(
+                f"| {r['scenario']} | {r['scene']} | {r['subset']} | {goal} | {r['n']} ({r['pedestrians']}) | {_p(f['mean_a'])} "
+                f"| {_p(f['mean_b'])} | {_d(f)} | {_pv(f)} | {_p(x['mean_a'])} / {_p(x['mean_b'])} | {_p(z['mean_a'])} / {_p(z['mean_b'])} "
+                f"| {_p(r['gsc_stop'])} | {m['mean_a']:.2f} / {m['mean_b']:.2f} | {_p(r['both_multimodal'])} |"
+            )
     return 0
 
 

@@ -32,7 +32,11 @@ def write_lab_csv(rec, path: Path, rate: float = 10.0) -> int:
     fine, _ = resample_recording(rec, 1.0 / rate, max_gap=0.45)  # bridges one annotation step, never a gap
     order = {aid: i for i, aid in enumerate(rec.tracks)}
     rows = sorted(
-        ((float(t), aid.split("#")[0], 1000.0 * float(x), 1000.0 * float(y)) for aid, tr in fine.tracks.items() for t, (x, y) in zip(tr.t, tr.xy)),
+        (
+            (float(t), aid.split("#")[0], 1000.0 * float(x), 1000.0 * float(y))
+            for aid, tr in fine.tracks.items()
+            for t, (x, y) in zip(tr.t, tr.xy)
+        ),
         key=lambda r: (round(r[0], 6), order[r[1]]),
     )
     text = "stamp,person,px_mm,py_mm\n" + "".join(f"{t:.6f},{a},{x:.6f},{y:.6f}\n" for t, a, x, y in rows)

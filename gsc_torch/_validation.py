@@ -22,9 +22,7 @@ def describe(index: tuple[int, ...]) -> str:
 def check_finite(name: str, value: torch.Tensor, batch_ndim: int) -> None:
     bad = ~torch.isfinite(value)
     if bool(bad.any()):
-        raise InvalidMixtureError(
-            f"{name} contains non-finite values (NaN or inf) at {describe(first_index(bad, batch_ndim))}"
-        )
+        raise InvalidMixtureError(f"{name} contains non-finite values (NaN or inf) at {describe(first_index(bad, batch_ndim))}")
 
 
 def check_float(name: str, value: torch.Tensor) -> None:
@@ -39,8 +37,7 @@ def check_same_dtype_device(names: Sequence[str], values: Sequence[torch.Tensor]
     for n, v in zip(names[1:], values[1:]):
         if v.dtype != ref.dtype:
             raise InvalidMixtureError(
-                f"{n} has dtype {v.dtype} but {ref_name} has dtype {ref.dtype}; "
-                "cast explicitly (gsc_torch never casts silently)"
+                f"{n} has dtype {v.dtype} but {ref_name} has dtype {ref.dtype}; cast explicitly (gsc_torch never casts silently)"
             )
         if v.device != ref.device:
             raise InvalidMixtureError(f"{n} is on {v.device} but {ref_name} is on {ref.device}")

@@ -186,9 +186,7 @@ class GSCArbiter(Arbiter):
     def extra_repr(self) -> str:
         return f"k={self.k}, coefficient={self.coefficient!r}, argmax={self.argmax!r}, agreement_level={self.agreement_level}"
 
-    def forward(
-        self, human: GaussianMixture, robot: GaussianMixture, hold: torch.Tensor | None = None
-    ) -> ArbitrationResult:
+    def forward(self, human: GaussianMixture, robot: GaussianMixture, hold: torch.Tensor | None = None) -> ArbitrationResult:
         """Arbitrate ``human (... x K_h x D)`` and ``robot (... x K_r x D)``.
 
         Args:
@@ -207,9 +205,7 @@ class GSCArbiter(Arbiter):
             return self._forward(human, robot, hold)
         return _chunked(self._forward, human, robot, hold, batch, chunk)
 
-    def export_package(
-        self, path: str | os.PathLike[str], human: GaussianMixture, robot: GaussianMixture, hold: torch.Tensor
-    ) -> str:
+    def export_package(self, path: str | os.PathLike[str], human: GaussianMixture, robot: GaussianMixture, hold: torch.Tensor) -> str:
         """Export this arbiter for the example inputs and build an AOTInductor package at ``path``.
 
         The package runs ``forward(human, robot, hold)`` for inputs of the same shapes and dtype.
@@ -227,9 +223,7 @@ class GSCArbiter(Arbiter):
             program = torch.export.export(self, (human, robot, hold))
             return str(torch._inductor.aoti_compile_and_package(program, package_path=os.fspath(path)))
 
-    def _forward(
-        self, human: GaussianMixture, robot: GaussianMixture, hold: torch.Tensor | None
-    ) -> ArbitrationResult:
+    def _forward(self, human: GaussianMixture, robot: GaussianMixture, hold: torch.Tensor | None) -> ArbitrationResult:
         human, robot = _align(human, robot)
         if human.event_size == 2 * human.num_blocks and human.batch_shape.numel() >= _COLS_MIN_BATCH:
             out = self._forward_2x2(human, robot, hold)
@@ -286,9 +280,7 @@ class GSCArbiter(Arbiter):
         k = min(self.k, Kh * Kr)
         return k, torch.clamp(active_h * active_r, max=k)
 
-    def _forward_2x2(
-        self, human: GaussianMixture, robot: GaussianMixture, hold: torch.Tensor | None
-    ) -> ArbitrationResult | None:
+    def _forward_2x2(self, human: GaussianMixture, robot: GaussianMixture, hold: torch.Tensor | None) -> ArbitrationResult | None:
         """:meth:`_forward` for 2 x 2 blocks (``D = 2`` and the like), entrywise with the batch last
         (see :func:`gsc_torch.product._cols`); ``None`` where some pair's ``S`` is not numerically
         PD (eagerly), so the general path jitters and diagnoses it."""
@@ -349,8 +341,13 @@ class GSCArbiter(Arbiter):
         )
         pairs = torch.stack([ih, ir], -1).masked_fill(~used.unsqueeze(-1), -1).transpose(0, 1).reshape(*batch, k, 2)
         return ArbitrationResult(
-            command, joint, stop.reshape(batch), pruned.reshape(batch), pairs,
-            log_evidence.reshape(batch), agreement.reshape(batch),
+            command,
+            joint,
+            stop.reshape(batch),
+            pruned.reshape(batch),
+            pairs,
+            log_evidence.reshape(batch),
+            agreement.reshape(batch),
         )
 
 
@@ -390,9 +387,7 @@ def _broadcast_batch(human: GaussianMixture, robot: GaussianMixture) -> torch.Si
     try:
         return torch.broadcast_shapes(hb, rb)
     except RuntimeError:
-        raise IncompatibleMixturesError(
-            f"batch shapes {tuple(hb)} (human) and {tuple(rb)} (robot) do not broadcast"
-        ) from None
+        raise IncompatibleMixturesError(f"batch shapes {tuple(hb)} (human) and {tuple(rb)} (robot) do not broadcast") from None
 
 
 def _pair_bytes(human: GaussianMixture, robot: GaussianMixture) -> int:

@@ -82,7 +82,9 @@ class LinearBlendArbiter(Arbiter):
     ``N(u, K_h² Σ^{h*} + K_R² Σ^{R*})``.
     """
 
-    def __init__(self, human_gain: float = 0.5, robot_gain: float | None = None, mode: Literal["coefficient", "mode"] = "coefficient") -> None:
+    def __init__(
+        self, human_gain: float = 0.5, robot_gain: float | None = None, mode: Literal["coefficient", "mode"] = "coefficient"
+    ) -> None:
         super().__init__()
         if not 0.0 <= human_gain <= 1.0:
             raise ValueError(f"human_gain must lie in [0, 1], got {human_gain}")
@@ -184,6 +186,3 @@ class PolicyBlendArbiter(Arbiter):
         command = a * mr + (1 - a) * mh
         a2 = alpha[..., None, None, None]
         return _result(human, robot, ih, ir, command, (1 - a2) ** 2 * ch + a2**2 * cr)
-
-
-

@@ -64,19 +64,26 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(argv)
     human, robot, obstacle = fork_problem(args.batch, args.horizon)
     print(f"human: {human}\nrobot: {robot}")
-    for name, arb in [("GSC (true mode)", GSCArbiter()), ("GSC (paper arg max)", GSCArbiter(argmax="coefficient")),
-                      ("CSC mixture linear blend", MixtureLinearBlendArbiter())]:
+    for name, arb in [
+        ("GSC (true mode)", GSCArbiter()),
+        ("GSC (paper arg max)", GSCArbiter(argmax="coefficient")),
+        ("CSC mixture linear blend", MixtureLinearBlendArbiter()),
+    ]:
         t0 = time.perf_counter()
         out = arb(human, robot)
         dt = time.perf_counter() - t0
         path = unflatten_trajectory(out.command)
         clearance = (path - obstacle).norm(dim=-1).amin(-1)
         left = (path[..., args.horizon // 2, 0] < 0).float().mean()
-        print(f"{name:26s} {dt * 1e3:8.1f} ms  left={left:.3f}  collisions(r=1 m)={(clearance < 1).float().mean():.3f}  "
-              f"stops={out.stop.float().mean():.3f}  kept modes={out.joint.num_components}  "
-              f"pruned mass={out.pruned_mass.mean():.2e}")
+        print(
+            f"{name:26s} {dt * 1e3:8.1f} ms  left={left:.3f}  collisions(r=1 m)={(clearance < 1).float().mean():.3f}  "
+            f"stops={out.stop.float().mean():.3f}  kept modes={out.joint.num_components}  "
+            f"pruned mass={out.pruned_mass.mean():.2e}"
+        )
     dist = GSCArbiter()(human[:1], robot[:1]).joint.to_distribution()
-    print(f"joint of problem 0 as torch distribution: {type(dist).__name__}, batch {tuple(dist.batch_shape)}, event {tuple(dist.event_shape)}")
+    print(
+        f"joint of problem 0 as torch distribution: {type(dist).__name__}, batch {tuple(dist.batch_shape)}, event {tuple(dist.event_shape)}"
+    )
 
 
 if __name__ == "__main__":

@@ -138,8 +138,7 @@ class GaussianMixture:
             padded = torch.isneginf(logits)
             if bool(padded.all(-1).any()):
                 raise InvalidMixtureError(
-                    f"all mixture weights are zero (every logit is -inf) at "
-                    f"{describe(first_index(padded.all(-1), nb))}"
+                    f"all mixture weights are zero (every logit is -inf) at {describe(first_index(padded.all(-1), nb))}"
                 )
             if bool(padded.any()):
                 loc = torch.where(padded[..., None], torch.zeros_like(loc), loc)
@@ -151,8 +150,7 @@ class GaussianMixture:
                 diag = cov.diagonal(dim1=-2, dim2=-1)
                 if bool((diag <= 0).any()):
                     raise NotPSDError(
-                        f"{cov_name} must have a positive diagonal; not so at "
-                        f"{describe(first_index((diag <= 0).any(-1).any(-1), nb))}"
+                        f"{cov_name} must have a positive diagonal; not so at {describe(first_index((diag <= 0).any(-1).any(-1), nb))}"
                     )
                 cov = cov.tril()
             else:
@@ -184,9 +182,7 @@ class GaussianMixture:
         if cov.shape[-4] != K:
             raise InvalidMixtureError(f"{cov_name} has {cov.shape[-4]} components but logits has K={K}")
         if cov.shape[-3] * cov.shape[-1] != D:
-            raise InvalidMixtureError(
-                f"{cov_name} blocks {tuple(cov.shape[-3:])} do not cover event size D={D} of loc"
-            )
+            raise InvalidMixtureError(f"{cov_name} blocks {tuple(cov.shape[-3:])} do not cover event size D={D} of loc")
         try:
             torch.broadcast_shapes(logits.shape[:-1], loc.shape[:-2], cov.shape[:-4])
         except RuntimeError:
@@ -203,8 +199,7 @@ class GaussianMixture:
         if bool((weights < 0).any()) or bool(torch.isnan(weights).any()):
             bad = (weights < 0) | torch.isnan(weights)
             raise InvalidMixtureError(
-                f"weights must be non-negative; found negative or NaN at "
-                f"{describe(first_index(bad, weights.dim() - 1))}"
+                f"weights must be non-negative; found negative or NaN at {describe(first_index(bad, weights.dim() - 1))}"
             )
         return cls(weights.log(), loc, **covariance)
 
@@ -226,9 +221,7 @@ class GaussianMixture:
         """
         C = mean.shape[-1]
         if time_covariance.dim() == mean.dim():  # (... x K x T x T): shared by the channels
-            time_covariance = time_covariance.unsqueeze(-3).expand(
-                *time_covariance.shape[:-2], C, *time_covariance.shape[-2:]
-            )
+            time_covariance = time_covariance.unsqueeze(-3).expand(*time_covariance.shape[:-2], C, *time_covariance.shape[-2:])
         return cls(logits, flatten_trajectory(mean), block_covariance=time_covariance, **kwargs)
 
     @classmethod
@@ -411,9 +404,7 @@ class GaussianMixture:
 
     def to_dense(self) -> "GaussianMixture":
         """The same mixture with one dense ``D x D`` block per component."""
-        return GaussianMixture._raw(
-            self._logits, self._loc, self.covariance_matrix.unsqueeze(-3), self.scale_tril.unsqueeze(-3)
-        )
+        return GaussianMixture._raw(self._logits, self._loc, self.covariance_matrix.unsqueeze(-3), self.scale_tril.unsqueeze(-3))
 
     def __repr__(self) -> str:
         return (
@@ -449,4 +440,3 @@ pytree.register_pytree_node(
     flatten_with_keys_fn=_flatten_with_keys,
     serialized_type_name="gsc_torch.GaussianMixture",
 )
-

@@ -196,7 +196,7 @@ def _mode_search_2x2(
     relative to ``origin``. The same iteration as the arbiter's mode search."""
     batch, C, D = mixture.batch_shape, mixture.num_blocks, mixture.event_size
     P = batch.numel()
-    cols = lambda t: t.reshape(P, *t.shape[len(batch):]).movedim(0, -1)  # noqa: E731  (... x P)
+    cols = lambda t: t.reshape(P, *t.shape[len(batch) :]).movedim(0, -1)  # noqa: E731  (... x P)
     cov = cols(mixture.block_covariance.flatten(-2))  # K C 4 P
     loc = cols(mixture.loc_blocks - origin.reshape(*batch, 1, C, 2))  # K C 2 P
     x = loc if starts is None else cols(starts.reshape(*starts.shape[:-1], C, 2).expand(*batch, -1, C, 2))
@@ -314,9 +314,7 @@ def _masked_while(x: torch.Tensor, p: _Params, max_iter: int, tol: float) -> tup
     return x, counts
 
 
-def _stretch(
-    x: torch.Tensor, step: torch.Tensor, p: _Params, beta: torch.Tensor, lse: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor]:
+def _stretch(x: torch.Tensor, step: torch.Tensor, p: _Params, beta: torch.Tensor, lse: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """The mean-shift ``step`` of points ``x (N x 1 x C x n)`` that it approaches slowly, stretched
     by ``beta (N x 1 x 1 x 1)`` where that climbs (``log p(x + beta step) >= log p(x)``), and the
     next ``beta``: doubled while the stretched steps climb (up to 1024), else back to 1 and the
@@ -338,7 +336,7 @@ def _active_set(x: torch.Tensor, p: _Params, max_iter: int, tol: float) -> tuple
     flat = x.reshape(P * S, 1, C, n)
     owner = torch.arange(P, device=x.device).repeat_interleave(S)
     work = torch.arange(P * S, device=x.device)  # flat indices of the working set
-    pw = _map(lambda t: t.reshape(P, *t.shape[len(batch):])[owner], p)
+    pw = _map(lambda t: t.reshape(P, *t.shape[len(batch) :])[owner], p)
     xw = flat
     active = torch.ones(P * S, dtype=torch.bool, device=x.device)
     counts = torch.zeros(P * S, dtype=torch.int64, device=x.device)
@@ -458,9 +456,7 @@ def _cols_moving(n1: torch.Tensor, n2: torch.Tensor, s1: torch.Tensor, s2: torch
     return step > tol * (1.0 + torch.maximum(n1.abs(), n2.abs()).amax(0))
 
 
-def _cols_advance(
-    x1: torch.Tensor, x2: torch.Tensor, p: _Cols, beta: torch.Tensor, late: bool
-) -> tuple[torch.Tensor, ...]:
+def _cols_advance(x1: torch.Tensor, x2: torch.Tensor, p: _Cols, beta: torch.Tensor, late: bool) -> tuple[torch.Tensor, ...]:
     """One iteration's increments ``s1, s2`` (taken), ``m1, m2`` (mean-shift: the stopping rule
     reads these) and the next ``beta``; ``late`` (past ``_NEWTON_AFTER`` iterations, one block):
     :func:`_cols_newton_step`."""

@@ -65,13 +65,9 @@ class DeltaProductTerms(NamedTuple):
 
 def _align(human: GaussianMixture, robot: GaussianMixture) -> tuple[GaussianMixture, GaussianMixture]:
     if human.event_size != robot.event_size:
-        raise IncompatibleMixturesError(
-            f"human has event size D={human.event_size} but robot has D={robot.event_size}"
-        )
+        raise IncompatibleMixturesError(f"human has event size D={human.event_size} but robot has D={robot.event_size}")
     if human.dtype != robot.dtype:
-        raise IncompatibleMixturesError(
-            f"human is {human.dtype} but robot is {robot.dtype}; cast one explicitly with .to(dtype)"
-        )
+        raise IncompatibleMixturesError(f"human is {human.dtype} but robot is {robot.dtype}; cast one explicitly with .to(dtype)")
     if human.device != robot.device:
         raise IncompatibleMixturesError(f"human is on {human.device} but robot is on {robot.device}")
     if human.batch_shape == robot.batch_shape and human.num_blocks == robot.num_blocks:
@@ -174,7 +170,7 @@ def _take(t: torch.Tensor, index: torch.Tensor, event_dims: int) -> torch.Tensor
     ``index_select`` (a memcpy per row) rather than an elementwise ``gather`` over an expanded index.
     """
     batch, event = index.shape[:-1], t.shape[t.dim() - event_dims :]
-    if event.numel() < 16 or not t.is_contiguous() or t.shape[:-1 - event_dims] != batch or _is_tracing():
+    if event.numel() < 16 or not t.is_contiguous() or t.shape[: -1 - event_dims] != batch or _is_tracing():
         shape = (*index.shape, *event)
         return t.gather(-1 - event_dims, index.reshape(*index.shape, *([1] * event_dims)).expand(shape))
     K, k, P = t.shape[-1 - event_dims], index.shape[-1], batch.numel()
@@ -182,9 +178,7 @@ def _take(t: torch.Tensor, index: torch.Tensor, event_dims: int) -> torch.Tensor
     return t.reshape(P * K, *event).index_select(0, rows).reshape(*index.shape, *event)
 
 
-def _blend_soa(
-    hs: torch.Tensor, rs: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def _blend_soa(hs: torch.Tensor, rs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """:func:`_blend` for 2 x 2 blocks, entrywise from the pairs' entries ``hs, rs (5 x ... x C)``."""
     (s1, s2), (c11, c12, c22), (rx, ry) = _blend_entries(hs, rs)
     cov = torch.stack([c11, c12, c12, c22], -1).unflatten(-1, (2, 2))
@@ -267,9 +261,7 @@ def _blend(
     return shift, 0.5 * (cov + cov.transpose(-1, -2)), mu_r
 
 
-def delta_product_terms(
-    human: GaussianMixture, robot: GaussianMixture, coefficient: Coefficient = "normalized"
-) -> DeltaProductTerms:
+def delta_product_terms(human: GaussianMixture, robot: GaussianMixture, coefficient: Coefficient = "normalized") -> DeltaProductTerms:
     """All pairwise terms of the δ-product (see :class:`DeltaProductTerms`)."""
     pw = _pairwise(human, robot, coefficient)
     shift, cov, mu_r = _blend(pw)
@@ -280,9 +272,7 @@ def delta_product_terms(
     return DeltaProductTerms(pw.log_coefficient, pw.log_normalized, pw.mahalanobis, loc, cov)
 
 
-def delta_product(
-    human: GaussianMixture, robot: GaussianMixture, coefficient: Coefficient = "normalized"
-) -> GaussianMixture:
+def delta_product(human: GaussianMixture, robot: GaussianMixture, coefficient: Coefficient = "normalized") -> GaussianMixture:
     """The full joint ``p(h, f^R | z) ∝ δ(h - f^R) p(h | z^h) p(f^R | z^R)`` as a mixture.
 
     Args:

@@ -37,5 +37,3 @@ def batch_shape(request: pytest.FixtureRequest) -> tuple[int, ...]:
 @pytest.fixture(params=DTYPES, ids=lambda d: str(d).replace("torch.", ""))
 def dtype(request: pytest.FixtureRequest) -> torch.dtype:
     return request.param
-
-

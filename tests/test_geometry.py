@@ -69,10 +69,14 @@ def test_closed_forms():
     assert float(point_segment_distance(pts[0], a, a)) == 10.0**0.5
     assert float(segment_parameter(pts[0], a, a)) == 0.0
     # head-on walkers 10 m apart at 1 m/s each over 4 s get 2 m close; over 6 s they meet
-    assert float(closest_approach(a, torch.tensor([4.0, 0.0], dtype=D), torch.tensor([10.0, 0.0], dtype=D),
-                                  torch.tensor([6.0, 0.0], dtype=D))) == 2.0
-    assert float(closest_approach(a, torch.tensor([6.0, 0.0], dtype=D), torch.tensor([10.0, 0.0], dtype=D),
-                                  torch.tensor([4.0, 0.0], dtype=D))) == 0.0
+    assert (
+        float(closest_approach(a, torch.tensor([4.0, 0.0], dtype=D), torch.tensor([10.0, 0.0], dtype=D), torch.tensor([6.0, 0.0], dtype=D)))
+        == 2.0
+    )
+    assert (
+        float(closest_approach(a, torch.tensor([6.0, 0.0], dtype=D), torch.tensor([10.0, 0.0], dtype=D), torch.tensor([4.0, 0.0], dtype=D)))
+        == 0.0
+    )
     # a static second point: the point-to-segment distance
     assert torch.equal(closest_approach(a, b, pts, pts), point_segment_distance(pts, a, b))
 

@@ -120,7 +120,7 @@ def test_no_import_circles() -> None:
         stack.append(m)
         for n in sorted(graph[m]):
             if state.get(n) == 1:
-                cycle = stack[stack.index(n):] + [n]
+                cycle = stack[stack.index(n) :] + [n]
                 raise AssertionError("import circle: " + " -> ".join(cycle))
             if n not in state:
                 dfs(n)

@@ -249,9 +249,7 @@ def load_homography(scene: str, root: str | os.PathLike[str] | None = None) -> n
     return _read_float_table(_eth_dir(scene, root) / "H.txt", 3)
 
 
-def obstacle_map(
-    scene: str, root: str | os.PathLike[str] | None = None, threshold: float = 0.5
-) -> np.ndarray:
+def obstacle_map(scene: str, root: str | os.PathLike[str] | None = None, threshold: float = 0.5) -> np.ndarray:
     """Static obstacles of an ETH scene in world metres.
 
     Reads ``map.png`` (white = obstacle) and maps every occupied pixel centre through ``H.txt``

@@ -79,8 +79,14 @@ def _scaled(rec: Recording, unit: float, time: float) -> Recording:
     if unit == 1.0 and time == 1.0:
         return rec
     tracks = {a: Track(a, tr.t * time, tr.xy * unit) for a, tr in rec.tracks.items()}
-    return Recording(rec.name, rec.source, tracks, rows=rec.rows, ignored_columns=rec.ignored_columns,
-                     meta=dict(rec.meta, unit_scale=unit, time_scale=time))
+    return Recording(
+        rec.name,
+        rec.source,
+        tracks,
+        rows=rec.rows,
+        ignored_columns=rec.ignored_columns,
+        meta=dict(rec.meta, unit_scale=unit, time_scale=time),
+    )
 
 
 def as_log_spec(spec: LogSpec | str | dict[str, Any], where: str = "logs") -> LogSpec:

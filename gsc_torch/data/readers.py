@@ -138,9 +138,7 @@ def _number(path: PathLike, line: int, text: str, column: str) -> float:
     try:
         v = float(text)
     except (ValueError, TypeError):
-        raise LogFormatError(
-            path, line, f"non-numeric field {text!r} in column {column!r}", column
-        ) from None
+        raise LogFormatError(path, line, f"non-numeric field {text!r} in column {column!r}", column) from None
     if not math.isfinite(v):
         raise LogFormatError(path, line, f"non-finite value {text!r} in column {column!r}", column)
     return v
@@ -148,9 +146,7 @@ def _number(path: PathLike, line: int, text: str, column: str) -> float:
 
 def _json_number(path: PathLike, line: int, value: Any, column: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, str)):
-        raise LogFormatError(
-            path, line, f"non-numeric field {value!r} in column {column!r}", column
-        )
+        raise LogFormatError(path, line, f"non-numeric field {value!r} in column {column!r}", column)
     return _number(path, line, str(value) if isinstance(value, str) else repr(value), column)
 
 
@@ -181,9 +177,7 @@ def _most_common_step(frames: Sequence[float]) -> float | None:
     return float(steps[int(np.argmax(counts))])  # ties: the smallest step
 
 
-def _read_whitespace_table(
-    path: PathLike, columns: Sequence[str], agent_col: int
-) -> tuple[list[tuple[int, list[float], str]], int]:
+def _read_whitespace_table(path: PathLike, columns: Sequence[str], agent_col: int) -> tuple[list[tuple[int, list[float], str]], int]:
     """Parse a whitespace-separated numeric table: ``[(line, values, agent_text)], skipped``."""
     rows: list[tuple[int, list[float], str]] = []
     skipped = 0
@@ -195,17 +189,13 @@ def _read_whitespace_table(
             continue
         fields = s.split()
         if len(fields) != n:
-            raise LogFormatError(
-                path, lineno, f"expected {n} fields ({' '.join(columns)}), got {len(fields)}"
-            )
+            raise LogFormatError(path, lineno, f"expected {n} fields ({' '.join(columns)}), got {len(fields)}")
         values = [_number(path, lineno, f, c) for f, c in zip(fields, columns)]
         rows.append((lineno, values, fields[agent_col]))
     return rows, skipped
 
 
-def _finish(
-    rows: _Rows, path: PathLike, name: str | None, skipped: int, **meta: Any
-) -> Recording:
+def _finish(rows: _Rows, path: PathLike, name: str | None, skipped: int, **meta: Any) -> Recording:
     tracks = rows.tracks()
     if skipped:
         meta["skipped_lines"] = skipped
@@ -223,9 +213,7 @@ def _finish(
 # ----------------------------------------------------------------------------------------------
 
 
-def read_eth_ucy(
-    path: PathLike, seconds_per_frame: float = 0.04, name: str | None = None
-) -> Recording:
+def read_eth_ucy(path: PathLike, seconds_per_frame: float = 0.04, name: str | None = None) -> Recording:
     """Read a processed ETH/UCY benchmark file (``frame ped_id x y``, tab or space separated).
 
     Caveat for ``biwi_eth.txt``: it was resampled onto frame numbers that step by 10, while the
@@ -256,9 +244,7 @@ def read_eth_ucy(
     return _finish(rows, path, name, skipped, seconds_per_frame=spf)
 
 
-def read_obsmat(
-    path: PathLike, seconds_per_frame: float | None = None, name: str | None = None
-) -> Recording:
+def read_obsmat(path: PathLike, seconds_per_frame: float | None = None, name: str | None = None) -> Recording:
     """Read an original ETH annotation file ``obsmat.txt`` (``frame id x z y vx vz vy``).
 
     Args:
@@ -290,9 +276,7 @@ def read_obsmat(
     step = _most_common_step([v[0] for _, v, _ in table])
     if seconds_per_frame is None:
         if step is None:
-            raise LogFormatError(
-                path, None, "cannot infer seconds_per_frame from a single frame; pass it explicitly"
-            )
+            raise LogFormatError(path, None, "cannot infer seconds_per_frame from a single frame; pass it explicitly")
         spf = ANNOTATION_DT / step
         inferred = True
     else:
@@ -302,7 +286,12 @@ def read_obsmat(
     for lineno, v, agent_text in table:
         rows.add(_agent_id(agent_text), v[0] * spf, v[2], v[4], lineno)
     return _finish(
-        rows, path, name, skipped, seconds_per_frame=spf, frame_step=step,
+        rows,
+        path,
+        name,
+        skipped,
+        seconds_per_frame=spf,
+        frame_step=step,
         seconds_per_frame_inferred=inferred,
     )
 
@@ -316,9 +305,7 @@ def _sniff_delimiter(path: PathLike, header: str) -> str:
     counts = {d: header.count(d) for d in (",", "\t", ";")}
     best = max(counts, key=lambda d: counts[d])
     if counts[best] == 0:
-        raise LogFormatError(
-            path, 1, f"cannot detect the delimiter from header {header!r}: no comma, tab or semicolon"
-        )
+        raise LogFormatError(path, 1, f"cannot detect the delimiter from header {header!r}: no comma, tab or semicolon")
     return best
 
 
@@ -357,9 +344,7 @@ def read_csv(
     if columns is not None:
         unknown = sorted(set(columns) - set(_DEFAULT_CSV_COLUMNS))
         if unknown:
-            raise ValueError(
-                f"columns has unknown key(s) {unknown}; allowed keys are {sorted(_DEFAULT_CSV_COLUMNS)}"
-            )
+            raise ValueError(f"columns has unknown key(s) {unknown}; allowed keys are {sorted(_DEFAULT_CSV_COLUMNS)}")
         mapping.update(columns)
 
     lines = list(_iter_lines(path))
@@ -392,7 +377,9 @@ def read_csv(
     ignored = tuple(h for h in header if h not in set(mapping.values()))
     if strict and ignored:
         raise LogFormatError(
-            path, header_line, f"unexpected column(s) {list(ignored)} with strict=True; header has {header}",
+            path,
+            header_line,
+            f"unexpected column(s) {list(ignored)} with strict=True; header has {header}",
             ignored[0],
         )
 
@@ -408,9 +395,7 @@ def read_csv(
             raise LogFormatError(path, lineno, f"expected {n} fields, got {len(fields)}")
         agent_text = fields[index["agent"]].strip()
         if not agent_text:
-            raise LogFormatError(
-                path, lineno, f"empty agent id in column {mapping['agent']!r}", mapping["agent"]
-            )
+            raise LogFormatError(path, lineno, f"empty agent id in column {mapping['agent']!r}", mapping["agent"])
         t = _number(path, lineno, fields[index["t"]].strip(), mapping["t"])
         x = _number(path, lineno, fields[index["x"]].strip(), mapping["x"])
         y = _number(path, lineno, fields[index["y"]].strip(), mapping["y"])
@@ -425,9 +410,7 @@ def read_csv(
 # ----------------------------------------------------------------------------------------------
 
 
-def read_trajnetpp(
-    path: PathLike, seconds_per_frame: float | None = None, name: str | None = None
-) -> Recording:
+def read_trajnetpp(path: PathLike, seconds_per_frame: float | None = None, name: str | None = None) -> Recording:
     """Read a TrajNet++ ndjson file.
 
     Each non-blank line is one JSON object: ``{"track": {"f": frame, "p": ped, "x": .., "y": ..}}``
@@ -466,16 +449,16 @@ def read_trajnetpp(
             raise LogFormatError(path, lineno, f"invalid JSON: {e.msg} (column {e.colno})") from None
         if not isinstance(obj, dict) or len(obj) != 1 or not ({"track", "scene"} & set(obj)):
             keys = list(obj) if isinstance(obj, dict) else type(obj).__name__
-            raise LogFormatError(
-                path, lineno, f"expected a {{'track': ...}} or {{'scene': ...}} object, got {keys}"
-            )
+            raise LogFormatError(path, lineno, f"expected a {{'track': ...}} or {{'scene': ...}} object, got {keys}")
         if "scene" in obj:
             scenes += 1
             sc = obj["scene"]
             if isinstance(sc, dict) and isinstance(sc.get("fps"), (int, float)) and not isinstance(sc.get("fps"), bool):
                 fps = float(sc["fps"])
                 if not (math.isfinite(fps) and fps > 0 and math.isfinite(1.0 / fps) and 1.0 / fps < 3600.0):
-                    raise LogFormatError(path, lineno, f"scene 'fps' must be a positive frame rate (at least one frame an hour), got {sc['fps']!r}", "fps")
+                    raise LogFormatError(
+                        path, lineno, f"scene 'fps' must be a positive frame rate (at least one frame an hour), got {sc['fps']!r}", "fps"
+                    )
                 fps_seen.add(fps)
             continue
         tr = obj["track"]
@@ -506,7 +489,12 @@ def read_trajnetpp(
     for lineno, f, p, x, y in tracks_raw:
         rows.add(p, f * spf, x, y, lineno)
     return _finish(
-        rows, path, name, skipped, scene_lines=scenes, seconds_per_frame=spf,
+        rows,
+        path,
+        name,
+        skipped,
+        scene_lines=scenes,
+        seconds_per_frame=spf,
         seconds_per_frame_inferred=inferred,
     )
 
@@ -561,9 +549,7 @@ def read_rosbag(
     try:
         from rosbags.highlevel import AnyReader  # type: ignore[import-not-found]
     except ImportError as e:
-        raise ImportError(
-            "read_rosbag needs the optional 'rosbags' package: pip install gsc_torch[rosbag]"
-        ) from e
+        raise ImportError("read_rosbag needs the optional 'rosbags' package: pip install gsc_torch[rosbag]") from e
     topics = [topic] if isinstance(topic, str) else list(topic)
     rows = _Rows(path)
     counts: dict[str, int] = {tp: 0 for tp in topics}
@@ -579,9 +565,7 @@ def read_rosbag(
             msg = reader.deserialize(raw, conn.msgtype)
             pos = _position_of(msg)
             if pos is None:
-                raise LogFormatError(
-                    path, idx, f"message type {conn.msgtype} on {conn.topic} has no position", conn.topic
-                )
+                raise LogFormatError(path, idx, f"message type {conn.msgtype} on {conn.topic} has no position", conn.topic)
             stamp = getattr(getattr(msg, "header", None), "stamp", None)
             if use_header_stamp and stamp is not None:
                 t = float(stamp.sec) + 1e-9 * float(stamp.nanosec)
@@ -628,8 +612,7 @@ def _guess_format(path: PathLike) -> str:
         if len(fields) == 4:
             return "eth_ucy"
         raise LogFormatError(
-            path, None, f"cannot tell the format from a first row of {len(fields)} numeric fields; "
-            f"pass format= one of {LOG_FORMATS}"
+            path, None, f"cannot tell the format from a first row of {len(fields)} numeric fields; pass format= one of {LOG_FORMATS}"
         )
     raise LogFormatError(path, None, "empty file: no data rows")
 

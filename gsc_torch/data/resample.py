@@ -94,7 +94,9 @@ def resample_recording(recording: Recording, dt: float, *, max_gap: float | None
             points += len(grid)
     summary = ResampleSummary(len(recording.tracks), len(out), split, samples, points, empty)
     meta = dict(recording.meta, resampled_dt=dt, max_gap=gap, gaps_split=split, tracks_without_grid_point=empty)
-    return Recording(recording.name, recording.source, out, rows=recording.rows, ignored_columns=recording.ignored_columns, meta=meta), summary
+    return Recording(
+        recording.name, recording.source, out, rows=recording.rows, ignored_columns=recording.ignored_columns, meta=meta
+    ), summary
 
 
 def check_walking_speeds(recording: Recording, *, max_speed: float = 5.0, where: str | None = None) -> float:

@@ -109,9 +109,7 @@ class Track:
         if t.ndim != 1 or t.shape[0] == 0:
             raise ValueError(f"{who}: t must have shape [N] with N >= 1, got {tuple(t.shape)}")
         if xy.shape != (t.shape[0], 2):
-            raise ValueError(
-                f"{who}: xy must have shape [N, 2] = [{t.shape[0]}, 2] to match t, got {tuple(xy.shape)}"
-            )
+            raise ValueError(f"{who}: xy must have shape [N, 2] = [{t.shape[0]}, 2] to match t, got {tuple(xy.shape)}")
         if not np.all(np.isfinite(t)):
             i = int(np.flatnonzero(~np.isfinite(t))[0])
             raise ValueError(f"{who}: t[{i}] = {t[i]} is not finite")
@@ -122,9 +120,7 @@ class Track:
             d = np.diff(t)
             if np.any(d <= 0):
                 i = int(np.flatnonzero(d <= 0)[0])
-                raise ValueError(
-                    f"{who}: t must strictly increase, but t[{i}] = {t[i]} and t[{i + 1}] = {t[i + 1]}"
-                )
+                raise ValueError(f"{who}: t must strictly increase, but t[{i}] = {t[i]} and t[{i + 1}] = {t[i + 1]}")
         object.__setattr__(self, "t", t)
         object.__setattr__(self, "xy", xy)
 
@@ -137,10 +133,7 @@ class Track:
         return float(self.t[-1] - self.t[0])
 
     def __repr__(self) -> str:
-        return (
-            f"Track(agent_id={self.agent_id!r}, n={len(self)}, "
-            f"t=[{self.t[0]:.3f}, {self.t[-1]:.3f}] s)"
-        )
+        return f"Track(agent_id={self.agent_id!r}, n={len(self)}, t=[{self.t[0]:.3f}, {self.t[-1]:.3f}] s)"
 
 
 @dataclass(frozen=True)

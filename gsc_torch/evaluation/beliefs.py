@@ -252,15 +252,20 @@ class LeaveOneSceneOutRobotModel(torch.nn.Module):
         self.models = torch.nn.ModuleDict(
             {
                 k: RobotIntentModel(
-                    planner, prior_count=prior_count, collision=collision,  # type: ignore[arg-type]
-                    collision_penalty=collision_penalty, condition_on_start=condition_on_start, checkpoint=resolve_path(v),
+                    planner,
+                    prior_count=prior_count,
+                    collision=collision,  # type: ignore[arg-type]
+                    collision_penalty=collision_penalty,
+                    condition_on_start=condition_on_start,
+                    checkpoint=resolve_path(v),
                 )
                 for k, v in self.checkpoints.items()
             }
         )
 
-    def forward(self, start: torch.Tensor, goal: torch.Tensor, obstacles: Any = None, radii: Any = None, *, scene: str | None = None,
-                **kwargs: Any) -> Any:
+    def forward(
+        self, start: torch.Tensor, goal: torch.Tensor, obstacles: Any = None, radii: Any = None, *, scene: str | None = None, **kwargs: Any
+    ) -> Any:
         if scene is None or scene not in self.models:
             raise ValueError(f"LeaveOneSceneOutRobotModel: no robot model for scene {scene!r}; it has {sorted(self.models)}")
         return self.models[scene](start, goal, obstacles, radii, **kwargs)

@@ -63,9 +63,11 @@ def _user_error(e: BaseException) -> str | None:
     import json
 
     if isinstance(e, OSError):
-        hint = {errno.ENOSPC: "free disk space, then rerun the same command to resume",
-                errno.EROFS: "the file system is read-only: pass --run_dir on a writable disk",
-                errno.EACCES: "permission denied: pass --run_dir in a folder you can write"}.get(e.errno or -1, "check the path")
+        hint = {
+            errno.ENOSPC: "free disk space, then rerun the same command to resume",
+            errno.EROFS: "the file system is read-only: pass --run_dir on a writable disk",
+            errno.EACCES: "permission denied: pass --run_dir in a folder you can write",
+        }.get(e.errno or -1, "check the path")
         where = f" {e.filename!r}" if getattr(e, "filename", None) else ""
         return f"{type(e).__name__}{where}: {e.strerror or e}; {hint}"
     if isinstance(e, json.JSONDecodeError):

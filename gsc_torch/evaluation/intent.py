@@ -220,7 +220,9 @@ class DetourRobotModel(nn.Module):
         need = (self.clearance + r[:, None, :]).expand_as(dist)
         block = torch.isfinite(dist) & (dist < need)
         # first blocking (waypoint, person): the smallest waypoint index, then the nearest
-        score = torch.where(block, torch.arange(T, device=start.device, dtype=dtype)[None, :, None] * 1e3 + dist, torch.full_like(dist, float("inf")))
+        score = torch.where(
+            block, torch.arange(T, device=start.device, dtype=dtype)[None, :, None] * 1e3 + dist, torch.full_like(dist, float("inf"))
+        )
         flat = score.flatten(1)
         blocked = torch.isfinite(flat).any(-1) if flat.shape[1] else torch.zeros(B, dtype=torch.bool, device=start.device)
         first = flat.argmin(-1) if flat.shape[1] else torch.zeros(B, dtype=torch.long, device=start.device)

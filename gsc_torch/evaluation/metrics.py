@@ -131,9 +131,7 @@ class MetricConfig:
         if not (isinstance(self.bootstrap_samples, int) and self.bootstrap_samples >= 1):
             raise ValueError(f"metrics.bootstrap_samples must be an int >= 1, got {self.bootstrap_samples!r}")
         if self.ratio_coefficient not in ("paper", "normalized", "agreement"):
-            raise ValueError(
-                f"metrics.ratio_coefficient must be 'paper', 'normalized' or 'agreement', got {self.ratio_coefficient!r}"
-            )
+            raise ValueError(f"metrics.ratio_coefficient must be 'paper', 'normalized' or 'agreement', got {self.ratio_coefficient!r}")
 
     @property
     def z(self) -> float:

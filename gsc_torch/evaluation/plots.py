@@ -88,8 +88,7 @@ def plot_scene(batch: Any, rollouts: dict[str, Any], title: str, path: Path, gsc
             if not ok:
                 continue
             p = torch.cat([batch.start[0][None], paths[k]])
-            ax.plot(p[:, 0], p[:, 1], ls, color=colour, lw=1.5, alpha=0.25 + 0.75 * w, zorder=3,
-                    label=f"{who} mode {k} (w={w:.2f})")
+            ax.plot(p[:, 0], p[:, 1], ls, color=colour, lw=1.5, alpha=0.25 + 0.75 * w, zorder=3, label=f"{who} mode {k} (w={w:.2f})")
     if gsc_name in rollouts and rollouts[gsc_name].result is not None:
         joint = rollouts[gsc_name].result.joint
         jp = unflatten_trajectory(joint.loc[0])
@@ -98,15 +97,31 @@ def plot_scene(batch: Any, rollouts: dict[str, Any], title: str, path: Path, gsc
         for k in range(jp.shape[0]):
             if finite[k] and wj is not None:
                 p = torch.cat([batch.start[0][None], jp[k]])
-                ax.plot(p[:, 0], p[:, 1], "-", color="tab:green", lw=6, alpha=0.12 + 0.3 * float(wj[k]), zorder=3,
-                        label=f"GSC kept joint mode {k} (w={float(wj[k]):.2f})")
+                ax.plot(
+                    p[:, 0],
+                    p[:, 1],
+                    "-",
+                    color="tab:green",
+                    lw=6,
+                    alpha=0.12 + 0.3 * float(wj[k]),
+                    zorder=3,
+                    label=f"GSC kept joint mode {k} (w={float(wj[k]):.2f})",
+                )
     ref = batch.reference[0]
     ax.plot(ref[:, 0], ref[:, 1], "-", color="black", lw=1.0, alpha=0.7, zorder=4, label="human path")
     for i, (name, ro) in enumerate(rollouts.items()):
         p = ro.path[0]
         stop = bool(ro.stop[0])
-        ax.plot(p[:, 0], p[:, 1], "-o", ms=2.5, color=_COLOURS[i % len(_COLOURS)], lw=2.2, zorder=5,
-                label=f"{name}" + (" (stop)" if stop else ""))
+        ax.plot(
+            p[:, 0],
+            p[:, 1],
+            "-o",
+            ms=2.5,
+            color=_COLOURS[i % len(_COLOURS)],
+            lw=2.2,
+            zorder=5,
+            label=f"{name}" + (" (stop)" if stop else ""),
+        )
     goals = batch.extra.get("robot_goals") if isinstance(getattr(batch, "extra", None), dict) else None
     if isinstance(goals, torch.Tensor) and goals.dim() == 3:
         g = goals[0][torch.isfinite(goals[0]).all(-1)]
@@ -137,8 +152,12 @@ def plot_metrics(tables: dict[str, Any], scenario: str, path: Path) -> bool:
     rows = [r for r in tables.get("arbiters", []) if r["scenario"] == scenario]
     if not rows:
         return False
-    panels = [("failure", "failure (excess collision or freeze)"), ("excess_collision", "excess collision"),
-              ("freeze", "freeze"), ("mean_dist_human", "μ distance to human (m)")]
+    panels = [
+        ("failure", "failure (excess collision or freeze)"),
+        ("excess_collision", "excess collision"),
+        ("freeze", "freeze"),
+        ("mean_dist_human", "μ distance to human (m)"),
+    ]
     fig, axes = plt.subplots(1, 4, figsize=(15, 3.8))
     names = [r["arbiter"] for r in rows]
     for ax, (field, label) in zip(axes, panels):
@@ -154,8 +173,7 @@ def plot_metrics(tables: dict[str, Any], scenario: str, path: Path) -> bool:
                 ys.append(v if math.isfinite(v) else 0.0)
                 lo.append(0.0)
                 hi.append(0.0)
-        ax.bar(range(len(rows)), ys, yerr=[lo, hi], capsize=2, alpha=0.85,
-               color=[_COLOURS[i % len(_COLOURS)] for i in range(len(rows))])
+        ax.bar(range(len(rows)), ys, yerr=[lo, hi], capsize=2, alpha=0.85, color=[_COLOURS[i % len(_COLOURS)] for i in range(len(rows))])
         ax.set_xticks(range(len(rows)))
         ax.set_xticklabels(names, rotation=35, ha="right", fontsize=7)
         ax.set_title(label, fontsize=9)
@@ -223,7 +241,9 @@ def _sweeps(ev: "Evaluation", tables: dict[str, Any], out: Path) -> list[str]:
         xs = [level for n, level in gscs.items() if n in by_arb]
         ds = [by_arb[n]["vs_baseline"] for n in gscs if n in by_arb]
         if len(xs) >= 2:
-            plot_parameter_sweep(xs, ds, "GSC agreement level", f"{first_scen}: agreement level sweep", out / "sweep_agreement.png", log=True)
+            plot_parameter_sweep(
+                xs, ds, "GSC agreement level", f"{first_scen}: agreement level sweep", out / "sweep_agreement.png", log=True
+            )
             files.append("sweep_agreement.png")
     noisy = {s.name: float(getattr(s, "goal_noise", 0.0)) for s in ev.scenarios if getattr(s, "robot_goal", None) == "destination_known"}
     if len(set(noisy.values())) >= 2:
@@ -256,11 +276,14 @@ def draw_all(ev: "Evaluation", records: Sequence[dict[str, Any]], tables: dict[s
             recs = {r["arbiter"]: r for r in records if r["episode"] == key}
             status = [
                 f"{n}: {'excess collision' if r['excess_collision'] else ('collision' if r['collision'] else ('freeze' if r['freeze'] else 'ok'))}"
-                for n, r in recs.items() if n in ev.arbiters
+                for n, r in recs.items()
+                if n in ev.arbiters
             ]
             title = "\n".join([key] + [", ".join(status[j : j + 3]) for j in range(0, len(status), 3)])
             name = f"scene_{scenario.name}_{i}.png"
-            plot_scene(batch, rollouts, title, out / name, gsc_name=ev.gsc if isinstance(ev.arbiters.get(ev.gsc or ""), GSCArbiter) else None)
+            plot_scene(
+                batch, rollouts, title, out / name, gsc_name=ev.gsc if isinstance(ev.arbiters.get(ev.gsc or ""), GSCArbiter) else None
+            )
             files.append(name)
     files += _sweeps(ev, tables, out)
     return files

@@ -90,7 +90,7 @@ def predict_log(
     if columns:
         rd["columns"] = dict(columns)
     spec = LogSpec(path=str(log), format=format, unit_scale=unit_scale, time_scale=time_scale, reader=rd)
-    (rec, summary), = load_logs([spec], dt, max_gap=max_gap)
+    ((rec, summary),) = load_logs([spec], dt, max_gap=max_gap)
     human = HumanCheckpoint(model)
     w = extract_windows(rec, obs_len, horizon, dt, stride=stride, dtype=torch.float64)
     if len(w) == 0:
@@ -110,11 +110,22 @@ def predict_log(
             for j in range(weights.shape[0]):
                 keep = (weights[j] > 0) & torch.isfinite(gm.logits[j])
                 i = i0 + j
-                lines.append(json.dumps({
-                    "recording": rec.name, "agent": w.agent_ids[i], "t0": round(float(w.t0[i]), 6), "dt": dt, "horizon": T,
-                    "observed": w.obs[i].tolist(), "future": w.fut[i].tolist(),
-                    "weights": weights[j][keep].tolist(), "means": means[j][keep].tolist(), "cov": cov[j][keep].tolist(),
-                }))
+                lines.append(
+                    json.dumps(
+                        {
+                            "recording": rec.name,
+                            "agent": w.agent_ids[i],
+                            "t0": round(float(w.t0[i]), 6),
+                            "dt": dt,
+                            "horizon": T,
+                            "observed": w.obs[i].tolist(),
+                            "future": w.fut[i].tolist(),
+                            "weights": weights[j][keep].tolist(),
+                            "means": means[j][keep].tolist(),
+                            "cov": cov[j][keep].tolist(),
+                        }
+                    )
+                )
     path = Path(out)
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write(path, "\n".join(lines) + "\n")
@@ -126,7 +137,9 @@ def predict_log(
         for agent in map(str, plot_agents):
             mine = [r for r in recs if r["agent"] == agent]
             if not mine:
-                raise ValueError(f"--plot_agents: agent {agent!r} has no window in {log} (agents: {sorted({r['agent'] for r in recs})[:10]} ...)")
+                raise ValueError(
+                    f"--plot_agents: agent {agent!r} has no window in {log} (agents: {sorted({r['agent'] for r in recs})[:10]} ...)"
+                )
             plots.append(str(_plot(mine[len(mine) // 2], folder / f"agent_{agent}.png")))
     return {"out": str(path), "windows": len(lines), "agents": len(set(w.agent_ids)), "plots": plots}
 
@@ -165,7 +178,16 @@ def _plot(r: dict[str, Any], path: Path) -> Path:
         sy = torch.tensor(cov[1]).diagonal().clamp_min(0).sqrt()
         for t in range(m.shape[0]):
             for n_sigma, a in ((1, 0.25), (2, 0.1)):
-                ax.add_patch(Ellipse((float(m[t, 0]), float(m[t, 1])), 2 * n_sigma * float(sx[t]), 2 * n_sigma * float(sy[t]), color=c, alpha=a * wk, lw=0))
+                ax.add_patch(
+                    Ellipse(
+                        (float(m[t, 0]), float(m[t, 1])),
+                        2 * n_sigma * float(sx[t]),
+                        2 * n_sigma * float(sy[t]),
+                        color=c,
+                        alpha=a * wk,
+                        lw=0,
+                    )
+                )
     ax.set_aspect("equal")
     ax.set_title(f"{r['recording']} agent {r['agent']} at t0 = {r['t0']:.1f} s (ellipses: 1σ, 2σ)", fontsize=9)
     ax.legend(fontsize=7)
@@ -190,8 +212,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         print(f"gsc-predict: error: {msg}", file=sys.stderr)
         return 2
-    print(f"gsc-predict: {res['windows']} windows of {res['agents']} agents -> {res['out']}"
-          + (f"; plots: {', '.join(res['plots'])}" if res["plots"] else ""))
+    print(
+        f"gsc-predict: {res['windows']} windows of {res['agents']} agents -> {res['out']}"
+        + (f"; plots: {', '.join(res['plots'])}" if res["plots"] else "")
+    )
     return 0
 
 

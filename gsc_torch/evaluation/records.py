@@ -128,8 +128,9 @@ class RunLock:
                 f"run folder {self.run_dir} is in use by {holder}; wait for it to finish or pass --run_dir <another folder>"
             ) from None
         self._lock = lock
-        atomic_write(self.owner, json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
-                                             "started": time.strftime("%Y-%m-%d %H:%M:%S")}) + "\n")
+        atomic_write(
+            self.owner, json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "started": time.strftime("%Y-%m-%d %H:%M:%S")}) + "\n"
+        )
         return self
 
     def __exit__(self, *exc: Any) -> None:

@@ -223,7 +223,10 @@ class Evaluation:
             cfg = {
                 "scenarios": [_describe(s) for s in self.scenarios],
                 "arbiters": {k: repr(a) for k, a in self.arbiters.items()},
-                "metrics": asdict(self.metrics), "seeds": self.seeds, "chunk_size": self.chunk_size, "dtype": str(self.dtype),
+                "metrics": asdict(self.metrics),
+                "seeds": self.seeds,
+                "chunk_size": self.chunk_size,
+                "dtype": str(self.dtype),
             }
         files = {}
         for value in _strings(cfg):
@@ -298,10 +301,16 @@ class Evaluation:
 
     def score(self, batch: EpisodeBatch, rollout: Rollout, free_path: torch.Tensor, human_collision: torch.Tensor) -> dict[str, list]:
         m = path_metrics(
-            rollout.path, reference=batch.reference, destination=batch.goal, dt=batch.dt,
+            rollout.path,
+            reference=batch.reference,
+            destination=batch.goal,
+            dt=batch.dt,
             people=rollout.people if rollout.people is not None else batch.people,
-            obstacles=batch.obstacles, obstacle_radii=batch.obstacle_radii, free_path=free_path,
-            human_collision=human_collision, config=self.metrics,
+            obstacles=batch.obstacles,
+            obstacle_radii=batch.obstacle_radii,
+            free_path=free_path,
+            human_collision=human_collision,
+            config=self.metrics,
         )
         return m.as_lists()
 
@@ -365,10 +374,15 @@ class Evaluation:
                 oracle = getattr(s, "oracle", False)
                 noise, forecast = getattr(s, "goal_noise", 0.0), getattr(s, "crowd_forecast", None)
                 notes.append(
-                    f"scenario `{s.name}`: robot goal `{goal}`" + (f" (goal noise {noise} m)" if noise else "")
-                    + f", crowd forecast `{forecast}`" + (f", crowd `{s.crowd}`" if hasattr(s, "crowd") else "")
-                    + (" — ORACLE: the robot is told something recorded after t0 (ablation only)" if oracle else
-                       " — no belief sees any position recorded after t0")
+                    f"scenario `{s.name}`: robot goal `{goal}`"
+                    + (f" (goal noise {noise} m)" if noise else "")
+                    + f", crowd forecast `{forecast}`"
+                    + (f", crowd `{s.crowd}`" if hasattr(s, "crowd") else "")
+                    + (
+                        " — ORACLE: the robot is told something recorded after t0 (ablation only)"
+                        if oracle
+                        else " — no belief sees any position recorded after t0"
+                    )
                 )
         if self.human_reference:
             notes.append(f"`{HUMAN_REFERENCE}`: the human's own reference path scored like an arbiter's")
@@ -442,8 +456,9 @@ def _work(ev: Evaluation, rank: int, world: int) -> None:
     if ev.progress and sum(len(c[2]) for c in todo) >= 100:  # long runs only; one bar per process
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=sum(len(c[2]) for c in todo), unit="ep", position=rank,
-                   desc=f"gsc-eval{'' if world == 1 else f' [rank {rank}/{world}]'}")
+        bar = tqdm(
+            total=sum(len(c[2]) for c in todo), unit="ep", position=rank, desc=f"gsc-eval{'' if world == 1 else f' [rank {rank}/{world}]'}"
+        )
     for scenario, index, specs in todo:
         records = ev.run_chunk(scenario, specs)
         store.write_chunk(scenario.name, index, records)

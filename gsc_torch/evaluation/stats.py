@@ -37,8 +37,7 @@ def binom_cdf(k: int, n: int, p: float = 0.5) -> float:
         return 1.0 if p == 0.0 else 0.0
     i = np.arange(0, k + 1, dtype=np.float64)
     logpmf = (
-        math.lgamma(n + 1) - np.array([math.lgamma(x + 1) + math.lgamma(n - x + 1) for x in i])
-        + i * math.log(p) + (n - i) * math.log1p(-p)
+        math.lgamma(n + 1) - np.array([math.lgamma(x + 1) + math.lgamma(n - x + 1) for x in i]) + i * math.log(p) + (n - i) * math.log1p(-p)
     )
     m = logpmf.max()
     return float(min(1.0, math.exp(m) * np.exp(logpmf - m).sum()))
@@ -169,8 +168,13 @@ def paired_difference(
     n = int(xa.size)
     G = n if cl is None else len(set(map(str, cl)))
     out = PairedDifference(
-        n=n, clusters=G, mean_a=float(xa.mean()) if n else float("nan"), mean_b=float(xb.mean()) if n else float("nan"),
-        diff=d, low=lo, high=hi,
+        n=n,
+        clusters=G,
+        mean_a=float(xa.mean()) if n else float("nan"),
+        mean_b=float(xb.mean()) if n else float("nan"),
+        diff=d,
+        low=lo,
+        high=hi,
     )
     if binary:
         out.b = int(((xa == 1) & (xb == 0)).sum())

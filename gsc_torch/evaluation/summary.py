@@ -88,8 +88,12 @@ def _mean(xs: Sequence[float]) -> float:
 
 def _pd(eps: dict, keys: Sequence[str], a: str, b: str, field: str, cfg: MetricConfig) -> PairedDifference:
     return paired_difference(
-        _vals(eps, keys, a, field), _vals(eps, keys, b, field), _clusters(eps, keys),
-        num_samples=cfg.bootstrap_samples, confidence=cfg.confidence, seed=cfg.bootstrap_seed,
+        _vals(eps, keys, a, field),
+        _vals(eps, keys, b, field),
+        _clusters(eps, keys),
+        num_samples=cfg.bootstrap_samples,
+        confidence=cfg.confidence,
+        seed=cfg.bootstrap_seed,
     )
 
 
@@ -103,23 +107,31 @@ def paired_rows(records: Sequence[dict[str, Any]], *, gsc: str, csc: str, config
             continue
         fail = _pd(eps, keys, csc, gsc, "failure", config)
         first = _episode(eps, keys[0])
-        rows.append({
-            "scenario": sc, "scene": scene, "subset": subset, "n": fail.n, "pedestrians": fail.clusters,
-            "robot_goal": first.get("robot_goal"), "oracle": bool(first.get("oracle")), "crowd": first.get("crowd", "replay"),
-            "crowd_forecast": first.get("crowd_forecast"),
-            "failure": fail.as_dict(),
-            "excess_collision": _pd(eps, keys, csc, gsc, "excess_collision", config).as_dict(),
-            "collision": _pd(eps, keys, csc, gsc, "collision", config).as_dict(),
-            "freeze": _pd(eps, keys, csc, gsc, "freeze", config).as_dict(),
-            "mean_dist_human": _pd(eps, keys, csc, gsc, "mean_dist_human", config).as_dict(),
-            "progress": _pd(eps, keys, csc, gsc, "progress", config).as_dict(),
-            "gsc_stop": _mean(_vals(eps, keys, gsc, "stop")),
-            "human_collision": _mean([float(bool(_episode(eps, k).get("human_collision"))) for k in keys]),
-            "both_multimodal": _mean([float(bool(_episode(eps, k).get("both_multimodal"))) for k in keys]),
-            "modes_robot_gt1": _mean([float((_episode(eps, k).get("modes_robot") or 0) > 1) for k in keys]),
-            "modes_human_gt1": _mean([float((_episode(eps, k).get("modes_human") or 0) > 1) for k in keys]),
-            "overhead_s": _mean(_vals(eps, keys, gsc, "time_per_problem_s")) - _mean(_vals(eps, keys, csc, "time_per_problem_s")),
-        })
+        rows.append(
+            {
+                "scenario": sc,
+                "scene": scene,
+                "subset": subset,
+                "n": fail.n,
+                "pedestrians": fail.clusters,
+                "robot_goal": first.get("robot_goal"),
+                "oracle": bool(first.get("oracle")),
+                "crowd": first.get("crowd", "replay"),
+                "crowd_forecast": first.get("crowd_forecast"),
+                "failure": fail.as_dict(),
+                "excess_collision": _pd(eps, keys, csc, gsc, "excess_collision", config).as_dict(),
+                "collision": _pd(eps, keys, csc, gsc, "collision", config).as_dict(),
+                "freeze": _pd(eps, keys, csc, gsc, "freeze", config).as_dict(),
+                "mean_dist_human": _pd(eps, keys, csc, gsc, "mean_dist_human", config).as_dict(),
+                "progress": _pd(eps, keys, csc, gsc, "progress", config).as_dict(),
+                "gsc_stop": _mean(_vals(eps, keys, gsc, "stop")),
+                "human_collision": _mean([float(bool(_episode(eps, k).get("human_collision"))) for k in keys]),
+                "both_multimodal": _mean([float(bool(_episode(eps, k).get("both_multimodal"))) for k in keys]),
+                "modes_robot_gt1": _mean([float((_episode(eps, k).get("modes_robot") or 0) > 1) for k in keys]),
+                "modes_human_gt1": _mean([float((_episode(eps, k).get("modes_human") or 0) > 1) for k in keys]),
+                "overhead_s": _mean(_vals(eps, keys, gsc, "time_per_problem_s")) - _mean(_vals(eps, keys, csc, "time_per_problem_s")),
+            }
+        )
     return rows
 
 
@@ -161,11 +173,17 @@ def radius_sweep(records: Sequence[dict[str, Any]], *, gsc: str, csc: str, confi
             c_csc, c_gsc = [float(d < r) for d in d_csc], [float(d < r) for d in d_gsc]
             x_csc = [a * (1 - h) for a, h in zip(c_csc, hum)]
             x_gsc = [a * (1 - h) for a, h in zip(c_gsc, hum)]
-            rows.append({
-                "scenario": sc, "scene": scene, "radius": r, "n": len(keys), "human": _mean(hum),
-                "collision": paired_difference(c_csc, c_gsc, cl, binary=True, **kw).as_dict(),
-                "excess_collision": paired_difference(x_csc, x_gsc, cl, binary=True, **kw).as_dict(),
-            })
+            rows.append(
+                {
+                    "scenario": sc,
+                    "scene": scene,
+                    "radius": r,
+                    "n": len(keys),
+                    "human": _mean(hum),
+                    "collision": paired_difference(c_csc, c_gsc, cl, binary=True, **kw).as_dict(),
+                    "excess_collision": paired_difference(x_csc, x_gsc, cl, binary=True, **kw).as_dict(),
+                }
+            )
     return rows
 
 

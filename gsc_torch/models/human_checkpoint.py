@@ -33,7 +33,16 @@ import torch
 from ..io import atomic_write
 from .human import HumanIntentModel
 
-__all__ = ["CheckpointError", "atomic_save", "save_checkpoint", "load_checkpoint", "checkpoint_dict", "model_from_dict", "FORMAT", "VERSION"]
+__all__ = [
+    "CheckpointError",
+    "atomic_save",
+    "save_checkpoint",
+    "load_checkpoint",
+    "checkpoint_dict",
+    "model_from_dict",
+    "FORMAT",
+    "VERSION",
+]
 
 FORMAT = "gsc_torch.human_intent"
 VERSION = 2
@@ -51,8 +60,7 @@ def checkpoint_dict(model: HumanIntentModel, meta: dict[str, Any] | None = None)
         "config": model.config(),
         "state": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
         "scene_goals": {
-            s: {"goals": g.detach().cpu().clone(), "log_prior": lp.detach().cpu().clone()}
-            for s, (g, lp) in model.scene_goals.items()
+            s: {"goals": g.detach().cpu().clone(), "log_prior": lp.detach().cpu().clone()} for s, (g, lp) in model.scene_goals.items()
         },
         "meta": dict(meta or {}),
     }
@@ -125,7 +133,12 @@ def model_from_dict(data: Any, path: Any = "<dict>", map_location: str | torch.d
         if not isinstance(entry, dict) or "goals" not in entry or "log_prior" not in entry:
             raise _fail(path, f"scene_goals[{scene!r}] must hold 'goals' and 'log_prior'")
         g, lp = entry["goals"], entry["log_prior"]
-        if not (isinstance(g, torch.Tensor) and isinstance(lp, torch.Tensor)) or g.dim() != 2 or g.shape[-1] != 2 or lp.shape != g.shape[:1]:
+        if (
+            not (isinstance(g, torch.Tensor) and isinstance(lp, torch.Tensor))
+            or g.dim() != 2
+            or g.shape[-1] != 2
+            or lp.shape != g.shape[:1]
+        ):
             raise _fail(path, f"scene_goals[{scene!r}] has bad shapes (goals must be (G x 2), log_prior (G,))")
         if not bool(torch.isfinite(g).all()) or bool(torch.isnan(lp).any()):
             raise _fail(path, f"scene_goals[{scene!r}] holds NaN or inf")
@@ -154,8 +167,10 @@ def load_checkpoint(path: str | os.PathLike[str], map_location: str | torch.devi
         import pickle
 
         if isinstance(e, pickle.UnpicklingError):
-            problem = ("holds Python objects other than tensors and plain values; gsc_torch reads only such plain "
-                       "checkpoints (write one with gsc-train or save_checkpoint)")
+            problem = (
+                "holds Python objects other than tensors and plain values; gsc_torch reads only such plain "
+                "checkpoints (write one with gsc-train or save_checkpoint)"
+            )
         else:
             problem = f"cannot be read: truncated, damaged or not a torch file ({type(e).__name__})"
         raise _fail(path, problem) from None

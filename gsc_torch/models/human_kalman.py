@@ -204,4 +204,6 @@ class KalmanFilterCV(nn.Module):
         return minimize(lambda: -self.future_log_prob(obs, fut).sum() / n, [self.log_q, self.log_r], max_iter=max_iter)
 
     def extra_repr(self) -> str:
-        return f"dt={self.dt}, q={float(self.q.detach()):.4g}, r={float(self.r.detach()):.4g}, pos_var={self.pos_var}, vel_var={self.vel_var}"
+        return (
+            f"dt={self.dt}, q={float(self.q.detach()):.4g}, r={float(self.r.detach()):.4g}, pos_var={self.pos_var}, vel_var={self.vel_var}"
+        )

@@ -101,9 +101,7 @@ def _dot(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return (a * b).sum(-1)
 
 
-def winding_angles(
-    relative: torch.Tensor, valid: torch.Tensor | None = None
-) -> torch.Tensor:
+def winding_angles(relative: torch.Tensor, valid: torch.Tensor | None = None) -> torch.Tensor:
     """Total signed angle swept by the vectors ``relative (... x V x 2)`` (counter-clockwise > 0).
 
     Each step's angle is ``atan2(cross, dot)`` of consecutive vectors, which is exact for steps of
@@ -303,8 +301,12 @@ class HomotopyPlanner(nn.Module):
             if not v > 0:
                 raise ValueError(f"{name} must be > 0, got {v}")
         for name, v in (
-            ("radius", radius), ("crowd_radius", crowd_radius), ("clearance", clearance),
-            ("perturbation", perturbation), ("relevance", relevance), ("min_winding", min_winding),
+            ("radius", radius),
+            ("crowd_radius", crowd_radius),
+            ("clearance", clearance),
+            ("perturbation", perturbation),
+            ("relevance", relevance),
+            ("min_winding", min_winding),
         ):
             if not v >= 0:
                 raise ValueError(f"{name} must be >= 0, got {v}")
@@ -407,13 +409,16 @@ class HomotopyPlanner(nn.Module):
         p = torch.where(pv[..., None], (p - start[:, None, None]) / s[:, None, None], p)
         pos = torch.cat([pos_static, p], 2)
         present = torch.cat([pres_static, pv], 2)
-        radius = torch.cat(
-            [
-                torch.where(valid, radii, torch.zeros_like(radii)),
-                torch.where(pv.any(1), crowd_radii, torch.zeros_like(crowd_radii)),
-            ],
-            1,
-        ) / s
+        radius = (
+            torch.cat(
+                [
+                    torch.where(valid, radii, torch.zeros_like(radii)),
+                    torch.where(pv.any(1), crowd_radii, torch.zeros_like(crowd_radii)),
+                ],
+                1,
+            )
+            / s
+        )
         both = (present[:, :-1] & present[:, 1:]).transpose(1, 2)[..., None]  # B Mo T 1
         neg_inf = torch.full(both.shape, float("-inf"), dtype=start.dtype, device=start.device)
         r_seg = torch.where(both, radius[:, :, None, None].expand_as(both), neg_inf)
@@ -421,9 +426,21 @@ class HomotopyPlanner(nn.Module):
         p0 = pos[:, :-1].permute(0, 2, 1, 3)  # B Mo T 2
         dpos = (pos[:, 1:] - pos[:, :-1]).permute(0, 2, 1, 3)
         return _Problem(
-            scale, delta / s, direction, normal, reach / scale, pos, present, radius, obstacles.shape[1],
-            p0[..., 0, None].contiguous(), p0[..., 1, None].contiguous(),
-            dpos[..., 0, None].contiguous(), dpos[..., 1, None].contiguous(), (r_seg + c).contiguous(), r_seg,
+            scale,
+            delta / s,
+            direction,
+            normal,
+            reach / scale,
+            pos,
+            present,
+            radius,
+            obstacles.shape[1],
+            p0[..., 0, None].contiguous(),
+            p0[..., 1, None].contiguous(),
+            dpos[..., 0, None].contiguous(),
+            dpos[..., 1, None].contiguous(),
+            (r_seg + c).contiguous(),
+            r_seg,
             crowd.shape[2] > 0,
         )
 
@@ -495,9 +512,7 @@ class HomotopyPlanner(nn.Module):
         (stopping at the goal), plus the smooth lateral perturbations ``coef (N x 3)``."""
         B, N = via.shape[:2]
         dtype, device = via.dtype, via.device
-        verts = torch.cat(
-            [via.new_zeros(B, N, 1, 2), via, pb.goal[:, None, None, :].expand(B, N, 1, 2)], 2
-        )  # B N V 2
+        verts = torch.cat([via.new_zeros(B, N, 1, 2), via, pb.goal[:, None, None, :].expand(B, N, 1, 2)], 2)  # B N V 2
         cum = arc_length(verts)  # B N V
         total = cum[..., -1:]
         s_query = torch.minimum(k[None, None] * pb.step[:, None, None], total)  # B N T
@@ -510,9 +525,7 @@ class HomotopyPlanner(nn.Module):
         return path + lat[..., None] * pb.normal[:, None, None, :]
 
     # ------------------------------------------------------------------ cost
-    def _evaluate(
-        self, z: torch.Tensor, pb: _Problem, grad: bool = False
-    ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+    def _evaluate(self, z: torch.Tensor, pb: _Problem, grad: bool = False) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
         """Cost ``(B x N)`` of normalised paths ``z (2 x B x T x N)``; the smallest distance of each
         path to an obstacle's edge ``(B x N)`` (normalised units; None when ``grad``); and, if
         ``grad``, the analytic gradient of the summed cost with respect to ``z``.
@@ -728,8 +741,18 @@ class HomotopyPlanner(nn.Module):
         cov = torch.einsum("bpnsc,bpntc->bpcst", dev, dev) / (count - 1).clamp_min(1)[..., None, None, None]
         cov = torch.where((count >= 2)[..., None, None, None], cov, torch.zeros_like(cov))
         return PlannerOutput(
-            out_paths, out_cost, sig, cfree, clear, valid, mean, 0.5 * (cov + cov.transpose(-1, -2)),
-            count.to(torch.int64), paths, cost, cand_class,
+            out_paths,
+            out_cost,
+            sig,
+            cfree,
+            clear,
+            valid,
+            mean,
+            0.5 * (cov + cov.transpose(-1, -2)),
+            count.to(torch.int64),
+            paths,
+            cost,
+            cand_class,
         )
 
 

@@ -143,8 +143,12 @@ class RobotIntentModel(nn.Module):
         self.collision = collision
         self.condition_on_start = bool(condition_on_start)
         for name, v in (
-            ("temperature", temperature), ("lengthscale", lengthscale), ("outputscale", outputscale),
-            ("noise", noise), ("prior_count", prior_count), ("collision_penalty", collision_penalty),
+            ("temperature", temperature),
+            ("lengthscale", lengthscale),
+            ("outputscale", outputscale),
+            ("noise", noise),
+            ("prior_count", prior_count),
+            ("collision_penalty", collision_penalty),
         ):
             self.register_buffer(name, torch.tensor(float(v), dtype=torch.float64))
         self.checkpoint_meta: dict[str, Any] = {}
@@ -164,7 +168,10 @@ class RobotIntentModel(nn.Module):
     def prior_covariance(self, dtype: torch.dtype = torch.float64, device: torch.device | str | None = None) -> torch.Tensor:
         """``(T x T)`` the kernel prior over the planner's waypoint times (noise included)."""
         K = rbf_time_covariance(
-            self.planner.times, float(self.lengthscale), float(self.outputscale), float(self.noise),
+            self.planner.times,
+            float(self.lengthscale),
+            float(self.outputscale),
+            float(self.noise),
             condition_on_start=self.condition_on_start,
         )
         return K.to(dtype=dtype, device=device)
@@ -226,9 +233,7 @@ class RobotIntentModel(nn.Module):
     ) -> GaussianMixture:
         """Plan and return the robot mixture ``(B x P x 2T)`` (channel-major, world coordinates,
         dtype of ``start``). Arguments as :meth:`HomotopyPlanner.forward`."""
-        return self.mixture(
-            self.plan(start, goal, obstacles, radii, crowd=crowd, crowd_radii=crowd_radii, generator=generator)
-        )
+        return self.mixture(self.plan(start, goal, obstacles, radii, crowd=crowd, crowd_radii=crowd_radii, generator=generator))
 
     # ------------------------------------------------------------------ learning
     def fit_kernel(
@@ -376,7 +381,7 @@ class RobotIntentModel(nn.Module):
             return {"temperature": float(self.temperature), "problems": 0.0, "cheapest_rate": float("nan"), "log_lik": float("nan")}
         sub = PlannerOutput(*(f[ok] if isinstance(f, torch.Tensor) and f.shape[:1] == ok.shape else f for f in plan))
         pick = chosen[ok][:, None]
-        cheapest = (sub.costs.masked_fill(~torch.isfinite(self.class_logits(sub, 1.0)), float("inf")).argmin(-1) == pick[:, 0])
+        cheapest = sub.costs.masked_fill(~torch.isfinite(self.class_logits(sub, 1.0)), float("inf")).argmin(-1) == pick[:, 0]
         # τ in [lo, hi] (log scale, a sigmoid): if every walker took the cheapest class, the
         # likelihood keeps rising as τ -> 0, and the fit stops at the bound instead of diverging
         lo, hi = math.log(bounds[0]), math.log(bounds[1])
@@ -414,9 +419,7 @@ class RobotIntentModel(nn.Module):
         decide between them; a problem with one class is always that class). ``-1``: the path
         takes none of the planned classes.
         """
-        sig = homotopy_signature(
-            paths[:, None], start, goal, obstacles, crowd=crowd, min_winding=self.planner.min_winding
-        )  # B 1 M'
+        sig = homotopy_signature(paths[:, None], start, goal, obstacles, crowd=crowd, min_winding=self.planner.min_winding)  # B 1 M'
         ref = plan.signatures[:, :1]
         differs = ((plan.signatures != ref) & plan.valid[..., None]).any(1, keepdim=True)  # B 1 M'
         same = ((plan.signatures == sig) | ~differs).all(-1) & plan.valid  # B P

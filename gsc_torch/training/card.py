@@ -119,11 +119,16 @@ def model_card(
         }.get(str(split), str(split))
         lines.append(f"Split: `{split}`, {detail}.")
     else:
-        lines.append(f"Training scenes: {', '.join(data.get('train_scenes', []))}; held out: {', '.join(data.get('test_scenes', [])) or 'none'}.")
+        lines.append(
+            f"Training scenes: {', '.join(data.get('train_scenes', []))}; held out: {', '.join(data.get('test_scenes', [])) or 'none'}."
+        )
     lines += ["", f"Training windows: {data.get('train_windows', 0):,}; held-out windows: {data.get('test_windows', 0):,}.", ""]
     recs = data.get("recordings")
     if recs:
-        lines += ["| recording | file | group | split | tracks | windows | resampled | gaps split |", "|---|---|---|---|---:|---:|---|---:|"]
+        lines += [
+            "| recording | file | group | split | tracks | windows | resampled | gaps split |",
+            "|---|---|---|---|---:|---:|---|---:|",
+        ]
         for r in recs:
             sp = r.get("split")
             if sp == "time":
@@ -138,7 +143,11 @@ def model_card(
         lines += ["No held-out windows: the card has no metrics (give a test split).", ""]
     else:
         lines.append(f"Measured on {heldout}. ADE / FDE in metres; NLL in nats per predicted step (lower is better).")
-        lines += ["", "| predictor | ADE | FDE | best-of-K ADE | best-of-K FDE | NLL / step | modes |", "|---|---:|---:|---:|---:|---:|---:|"]
+        lines += [
+            "",
+            "| predictor | ADE | FDE | best-of-K ADE | best-of-K FDE | NLL / step | modes |",
+            "|---|---:|---:|---:|---:|---:|---:|",
+        ]
         m, cv, kf = metrics.get("model", {}), metrics.get("constant_velocity", {}), metrics.get("kalman_filter", {})
         lines.append(
             f"| this model (most likely mode) | {_fmt(m.get('ade'))} | {_fmt(m.get('fde'))} | {_fmt(m.get('min_ade'))} | "
@@ -152,7 +161,13 @@ def model_card(
         lines.append("")
     if model is not None:
         cfg = model.config() if hasattr(model, "config") else {}
-        lines += ["## Model", "", f"`{type(model).__name__}`" + (f", {model.parameter_count()} fitted scalars" if hasattr(model, "parameter_count") else "") + "."]
+        lines += [
+            "## Model",
+            "",
+            f"`{type(model).__name__}`"
+            + (f", {model.parameter_count()} fitted scalars" if hasattr(model, "parameter_count") else "")
+            + ".",
+        ]
         if cfg:
             lines += ["", "```", *(f"{k}: {v}" for k, v in cfg.items()), "```"]
         lines.append("")

@@ -85,6 +85,8 @@ class ExportHumanModel(pl.Callback):
         if test is not None and len(test) > 0:
             metrics = heldout_metrics(model, test.obs, test.fut, dm.train.obs, dm.train.fut)
             heldout = f"the {len(test):,} held-out windows ({', '.join(dm.describe().get('test_scenes', []))})"
-        command = " ".join(["gsc-train", *(shlex.quote(a) for a in sys.argv[1:])]) if Path(sys.argv[0]).name.startswith("gsc-train") else None
+        command = (
+            " ".join(["gsc-train", *(shlex.quote(a) for a in sys.argv[1:])]) if Path(sys.argv[0]).name.startswith("gsc-train") else None
+        )
         text = model_card(str(path), dm.describe(), metrics, heldout=heldout, model=model, command=command)
         return atomic_write(path.with_suffix(".md"), text)

@@ -363,8 +363,15 @@ class TrajectoryDataModule(pl.LightningDataModule):
         for (rec, summary), resample in zip(loaded, spec_of):
             wins = self._windows(rec, resample)
             g = recording_group(rec.name)
-            entry = {"name": rec.name, "file": rec.source, "group": g, "tracks": len(rec.tracks), "windows": len(wins),
-                     "resampled": resample, "gaps_split": summary.gaps_split}
+            entry = {
+                "name": rec.name,
+                "file": rec.source,
+                "group": g,
+                "tracks": len(rec.tracks),
+                "windows": len(wins),
+                "resampled": resample,
+                "gaps_split": summary.gaps_split,
+            }
             if time_split:
                 tr_w, te_w, dropped = self._time_cut(rec, wins)
                 self.dropped_at_cut += dropped
@@ -386,8 +393,12 @@ class TrajectoryDataModule(pl.LightningDataModule):
                 ws = concat_windows(train_parts[g])
                 train_sets.append(self._window_set(ws, recs, 0, [g]))
                 self.scene_endpoints[g] = torch.tensor(
-                    [tr.xy[-1].tolist() for r in recs.values() if recording_group(r.name) == g and
-                     (time_split or role[r.name] == "train") for tr in r.tracks.values()],
+                    [
+                        tr.xy[-1].tolist()
+                        for r in recs.values()
+                        if recording_group(r.name) == g and (time_split or role[r.name] == "train")
+                        for tr in r.tracks.values()
+                    ],
                     dtype=torch.float64,
                 ).reshape(-1, 2)
         test_sets = [self._window_set(concat_windows(test_parts[g]), recs, 0, [g]) for g in groups if g in test_parts]
@@ -449,9 +460,10 @@ class TrajectoryDataModule(pl.LightningDataModule):
         return out
 
     def _report(self) -> str:
-        return "; ".join(
-            f"{r['file'] or r['name']}: {r['tracks']} tracks, {r['windows']} windows ({r['split']})" for r in self.recordings
-        ) or "no recording read"
+        return (
+            "; ".join(f"{r['file'] or r['name']}: {r['tracks']} tracks, {r['windows']} windows ({r['split']})" for r in self.recordings)
+            or "no recording read"
+        )
 
     # ------------------------------------------------------------------ convenience views
     @property

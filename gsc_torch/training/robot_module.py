@@ -166,7 +166,9 @@ class RobotIntentLightningModule(pl.LightningModule):
         if dm is None or not hasattr(dm, "training_recordings"):
             raise RuntimeError("RobotIntentLightningModule needs a TrajectoryDataModule (its recordings, split, obs_len, horizon, dt)")
         if getattr(dm, "source", "eth_ucy") == "synthetic":
-            raise RuntimeError("the robot model is fitted from recordings (data.logs or the ETH/UCY preset): it needs the crowd around each walker")
+            raise RuntimeError(
+                "the robot model is fitted from recordings (data.logs or the ETH/UCY preset): it needs the crowd around each walker"
+            )
         planner = self.model.planner
         if int(planner.horizon) != int(dm.horizon) or abs(float(planner.dt) - float(dm.dt)) > 1e-12:
             raise ValueError(
@@ -177,9 +179,15 @@ class RobotIntentLightningModule(pl.LightningModule):
         recordings = dm.training_recordings()
         self.scenes = list(recordings)
         self.problems = recorded_problems(
-            recordings, int(dm.obs_len), int(dm.horizon), float(dm.dt),
-            max_problems=int(hp.max_problems), max_people=int(hp.max_people), min_speed=float(hp.min_speed),
-            speed_window=int(hp.speed_window), seed=int(hp.seed),
+            recordings,
+            int(dm.obs_len),
+            int(dm.horizon),
+            float(dm.dt),
+            max_problems=int(hp.max_problems),
+            max_people=int(hp.max_people),
+            min_speed=float(hp.min_speed),
+            speed_window=int(hp.speed_window),
+            seed=int(hp.seed),
         )
 
     def train_dataloader(self) -> list[dict[str, torch.Tensor]]:

@@ -84,6 +84,7 @@ def test_a_stop_holds_the_platform_where_it_is_in_any_frame(dtype, argmax):
     from gsc_torch import GaussianMixture
 
     shift = torch.tensor([5.3e5, 4.1e6], dtype=torch.float64)  # a UTM-like world frame
+
     def moved(m):
         loc = (unflatten_trajectory(m.loc.to(torch.float64)) + shift).to(dtype)
         return GaussianMixture.from_trajectories(m.logits, loc, m.block_covariance)
@@ -96,6 +97,7 @@ def test_a_stop_holds_the_platform_where_it_is_in_any_frame(dtype, argmax):
     # no hold given: stay where both beliefs put the platform after one step, never the frame's origin
     out = arb(human, robot)
     path = unflatten_trajectory(out.command).to(torch.float64)
+
     def first_waypoint(m):  # the mixture mean of the first waypoint (padded components weigh nothing)
         w = torch.softmax(m.logits.to(torch.float64), -1)
         return (w[:, None] * unflatten_trajectory(m.loc.to(torch.float64))[:, 0]).sum(0)
@@ -126,8 +128,11 @@ def test_mode_search_matches_dense_grid():
     """Overlapping components: the global mode is not any component mean; mean-shift finds it."""
     for seed in range(5):
         torch.manual_seed(seed)
-        gm = GaussianMixture(torch.randn(3, dtype=torch.float64), 0.8 * torch.randn(3, 2, dtype=torch.float64),
-                             covariance_matrix=random_spd((3,), 2, torch.float64, scale=1.0, cond=5.0))
+        gm = GaussianMixture(
+            torch.randn(3, dtype=torch.float64),
+            0.8 * torch.randn(3, 2, dtype=torch.float64),
+            covariance_matrix=random_spd((3,), 2, torch.float64, scale=1.0, cond=5.0),
+        )
         res = find_modes(gm)
         best = res.modes[res.log_prob.argmax()]
         ref = grid_argmax(gm, -5, 5)
@@ -148,9 +153,16 @@ def test_gsc_true_mode_beats_coefficient_rule_when_modes_overlap():
 
 @pytest.mark.parametrize(
     "arbiter",
-    [GSCArbiter(argmax="mode"), GSCArbiter(argmax="coefficient", coefficient="paper"), GSCArbiter(k=3),
-     LinearBlendArbiter(0.3), SwitchingArbiter(), MixtureLinearBlendArbiter(), MixtureLinearBlendArbiter(mode="mode"),
-     PolicyBlendArbiter()],
+    [
+        GSCArbiter(argmax="mode"),
+        GSCArbiter(argmax="coefficient", coefficient="paper"),
+        GSCArbiter(k=3),
+        LinearBlendArbiter(0.3),
+        SwitchingArbiter(),
+        MixtureLinearBlendArbiter(),
+        MixtureLinearBlendArbiter(mode="mode"),
+        PolicyBlendArbiter(),
+    ],
     ids=lambda a: f"{type(a).__name__}({a.extra_repr() if hasattr(a, 'k') else ''})",
 )
 @pytest.mark.parametrize("blocks", [1, 2])
@@ -171,9 +183,14 @@ def test_padding_changes_nothing_and_k_varies_per_element():
     """A -inf-padded mixture gives the same answer as the unpadded one; N_min follows the active count."""
     h = random_mixture((), K=2, D=3, spread=2.0)
     r = random_mixture((), K=3, D=3, spread=2.0)
-    pad = lambda m: GaussianMixture(torch.cat([m.logits, torch.tensor([float("-inf")] * 2, dtype=torch.float64)]),  # noqa: E731
-                                    torch.cat([m.loc, torch.zeros(2, 3, dtype=torch.float64)]),
-                                    covariance_matrix=torch.cat([m.covariance_matrix, torch.eye(3, dtype=torch.float64).expand(2, 3, 3)]))
+
+    def pad(m):
+        return GaussianMixture(
+            torch.cat([m.logits, torch.tensor([float("-inf")] * 2, dtype=torch.float64)]),  # noqa: E731
+            torch.cat([m.loc, torch.zeros(2, 3, dtype=torch.float64)]),
+            covariance_matrix=torch.cat([m.covariance_matrix, torch.eye(3, dtype=torch.float64).expand(2, 3, 3)]),
+        )
+
     a, b = GSCArbiter(agreement_level=0.0)(h, r), GSCArbiter(agreement_level=0.0)(pad(h), pad(r))
     assert_close(b.command, a.command, "padded command", scale=100)
     assert b.joint.num_components == 4 and int(torch.isfinite(b.joint.logits).sum()) == 2  # N_min = min(2, 3)
@@ -187,12 +204,19 @@ def test_gradcheck(argmax):
 
     def f(h_loc, r_loc, h_logits, a, b):
         h = GaussianMixture(h_logits, h_loc, covariance_matrix=a @ a.transpose(-1, -2) + torch.eye(3, dtype=torch.float64))
-        r = GaussianMixture(torch.zeros(2, dtype=torch.float64), r_loc, covariance_matrix=b @ b.transpose(-1, -2) + torch.eye(3, dtype=torch.float64))
+        r = GaussianMixture(
+            torch.zeros(2, dtype=torch.float64), r_loc, covariance_matrix=b @ b.transpose(-1, -2) + torch.eye(3, dtype=torch.float64)
+        )
         out = GSCArbiter(argmax=argmax, agreement_level=0.0)(h, r)
         return out.command, out.pruned_mass, out.log_evidence
 
-    args = (torch.randn(2, 3, dtype=torch.float64) * 0.5, torch.randn(2, 3, dtype=torch.float64) * 0.5,
-            torch.tensor([0.3, -0.2], dtype=torch.float64), A, B)
+    args = (
+        torch.randn(2, 3, dtype=torch.float64) * 0.5,
+        torch.randn(2, 3, dtype=torch.float64) * 0.5,
+        torch.tensor([0.3, -0.2], dtype=torch.float64),
+        A,
+        B,
+    )
     args = tuple(a.requires_grad_() for a in args)
     assert torch.autograd.gradcheck(f, args, atol=1e-6, rtol=1e-4)
 

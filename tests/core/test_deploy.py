@@ -109,8 +109,15 @@ def test_incompatible_batches_are_named_errors():
     from gsc_torch import IncompatibleMixturesError, LinearBlendArbiter, MixtureLinearBlendArbiter, PolicyBlendArbiter, SwitchingArbiter
 
     h, r = random_mixture((3,), K=2, D=2), random_mixture((4,), K=2, D=2)
-    arbiters = [GSCArbiter(argmax="coefficient"), GSCArbiter(), LinearBlendArbiter(), LinearBlendArbiter(mode="mode"),
-                SwitchingArbiter(), MixtureLinearBlendArbiter(), PolicyBlendArbiter()]
+    arbiters = [
+        GSCArbiter(argmax="coefficient"),
+        GSCArbiter(),
+        LinearBlendArbiter(),
+        LinearBlendArbiter(mode="mode"),
+        SwitchingArbiter(),
+        MixtureLinearBlendArbiter(),
+        PolicyBlendArbiter(),
+    ]
     for arb in arbiters:
         with pytest.raises(IncompatibleMixturesError, match="broadcast"):
             arb(h, r)
@@ -139,8 +146,13 @@ def test_aoti_package_runs_in_a_fresh_process(tmp_path: Path):
     torch.save({"human": h2, "robot": r2, "hold": hold2}, tmp_path / "inputs.pt")
     child = CHILD.format(fields=repr(FIELDS))
     env = dict(os.environ, PYTHONWARNINGS="ignore")
-    p = subprocess.run([sys.executable, "-c", textwrap.dedent(child), str(package), str(tmp_path / "inputs.pt"),
-                        str(tmp_path / "out.pt")], capture_output=True, text=True, timeout=600, env=env)
+    p = subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(child), str(package), str(tmp_path / "inputs.pt"), str(tmp_path / "out.pt")],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=env,
+    )
     assert p.returncode == 0, p.stderr[-2000:]
     got = torch.load(tmp_path / "out.pt")
     want = arb(h2, r2, hold2)

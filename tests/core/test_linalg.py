@@ -26,7 +26,7 @@ def test_closed_form_gradients_match_lapack():
     def f(A, use_closed_form):
         L = psd_safe_cholesky(A) if use_closed_form else torch.linalg.cholesky(A)
         x = cholesky_solve(rhs, L) if use_closed_form else torch.cholesky_solve(rhs, L)
-        return (x.sin().sum() + L.diagonal(dim1=-2, dim2=-1).log().sum())
+        return x.sin().sum() + L.diagonal(dim1=-2, dim2=-1).log().sum()
 
     A1, A2 = A0.clone().requires_grad_(), A0.clone().requires_grad_()
     (g1,) = torch.autograd.grad(f(A1, True), [A1])

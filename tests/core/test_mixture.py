@@ -146,7 +146,9 @@ def test_bad_input_messages(over, pattern):
 
 def test_negative_weights_rejected():
     with pytest.raises(InvalidMixtureError, match=r"non-negative.*\(1,\)"):
-        GaussianMixture.from_weights(torch.tensor([[0.5, 0.5], [0.5, -0.1]]), torch.zeros(2, 2, 2), covariance_matrix=torch.eye(2).repeat(2, 2, 1, 1))
+        GaussianMixture.from_weights(
+            torch.tensor([[0.5, 0.5], [0.5, -0.1]]), torch.zeros(2, 2, 2), covariance_matrix=torch.eye(2).repeat(2, 2, 1, 1)
+        )
     gm = GaussianMixture.from_weights(torch.tensor([2.0, 0.0]), torch.zeros(2, 2), covariance_matrix=torch.eye(2).repeat(2, 1, 1))
     assert gm.num_active.item() == 1 and math.isclose(float(gm.weights[0]), 1.0)
 

@@ -66,8 +66,12 @@ def test_thm_v2_exactly_n_min_nonnegligible(dtype):
     h_mu = centres[:3] + 0.1 * torch.randn(3, D, dtype=torch.float64)
     r_mu = centres[[2, 0, 3, 1, 4]] + 0.1 * torch.randn(5, D, dtype=torch.float64)
     cov = 0.2 * torch.eye(D, dtype=torch.float64)
-    h = GaussianMixture(torch.tensor([0.5, 0.3, 0.2], dtype=torch.float64).log().to(dtype), h_mu.to(dtype), covariance_matrix=cov.expand(3, D, D).to(dtype))
-    r = GaussianMixture(torch.full((5,), 0.2, dtype=torch.float64).log().to(dtype), r_mu.to(dtype), covariance_matrix=cov.expand(5, D, D).to(dtype))
+    h = GaussianMixture(
+        torch.tensor([0.5, 0.3, 0.2], dtype=torch.float64).log().to(dtype), h_mu.to(dtype), covariance_matrix=cov.expand(3, D, D).to(dtype)
+    )
+    r = GaussianMixture(
+        torch.full((5,), 0.2, dtype=torch.float64).log().to(dtype), r_mu.to(dtype), covariance_matrix=cov.expand(5, D, D).to(dtype)
+    )
     w = torch.softmax(delta_product(h, r).logits.double(), -1)
     big = w > 1e-12
     assert int(big.sum()) == 3
@@ -84,8 +88,10 @@ def test_human_major_order():
     joint = delta_product(h, r)
     for i in range(2):
         for j in range(3):
-            single = delta_product(GaussianMixture(h.logits[i : i + 1], h.loc[i : i + 1], covariance_matrix=h.covariance_matrix[i : i + 1]),
-                                   GaussianMixture(r.logits[j : j + 1], r.loc[j : j + 1], covariance_matrix=r.covariance_matrix[j : j + 1]))
+            single = delta_product(
+                GaussianMixture(h.logits[i : i + 1], h.loc[i : i + 1], covariance_matrix=h.covariance_matrix[i : i + 1]),
+                GaussianMixture(r.logits[j : j + 1], r.loc[j : j + 1], covariance_matrix=r.covariance_matrix[j : j + 1]),
+            )
             assert_close(joint.loc[i * 3 + j], single.loc[0], f"component {i * 3 + j} = pair ({i}, {j})")
 
 

@@ -18,8 +18,7 @@ SHIFTS = [1e4, 1e5, 5.3e6]  # 10 km, 100 km, a UTM northing
 
 def shifted(m: GaussianMixture, shift: float, dtype: torch.dtype) -> GaussianMixture:
     """``m`` translated by ``shift`` (in float64), then rounded to ``dtype``."""
-    return GaussianMixture(m.logits.to(dtype), (m.loc.double() + shift).to(dtype),
-                           block_covariance=m.block_covariance.to(dtype))
+    return GaussianMixture(m.logits.to(dtype), (m.loc.double() + shift).to(dtype), block_covariance=m.block_covariance.to(dtype))
 
 
 def ulp(x: float) -> float:

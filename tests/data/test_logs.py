@@ -77,8 +77,12 @@ def test_a_converted_real_recording_gives_the_native_episodes_and_beliefs(tmp_pa
     native_rec = load_scene("zara1", root)[0]
     csv = tmp_path / "lab.csv"
     zara_as_lab_csv(csv, native_rec)
-    spec = {"path": str(csv), "name": "lab", "unit_scale": 0.001,
-            "reader": {"columns": {"t": "stamp", "agent": "person", "x": "px_mm", "y": "py_mm"}}}
+    spec = {
+        "path": str(csv),
+        "name": "lab",
+        "unit_scale": 0.001,
+        "reader": {"columns": {"t": "stamp", "agent": "person", "x": "px_mm", "y": "py_mm"}},
+    }
     kw = dict(stride=10, max_episodes_per_scene=None, robot_goal="destinations")
     native = CrowdReplayScenario(["zara1"], ConstantTurnHumanModel(), DetourRobotModel(), **kw)
     mine = CrowdReplayScenario([], ConstantTurnHumanModel(), DetourRobotModel(), logs=[spec], max_gap=0.45, **kw)

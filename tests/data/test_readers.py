@@ -130,12 +130,7 @@ class TestEthUcy:
         p = write(
             tmp_path,
             "scene.txt",
-            "10\t1.0\t0.5\t1.5\n"
-            "0\t1.0\t0.0\t1.0\n"
-            "0 2.0 5.0 5.0\n"
-            "20\t1.0\t1.0\t2.0\n"
-            "\n"
-            "10   2.0   5.5   5.5\n",
+            "10\t1.0\t0.5\t1.5\n0\t1.0\t0.0\t1.0\n0 2.0 5.0 5.0\n20\t1.0\t1.0\t2.0\n\n10   2.0   5.5   5.5\n",
         )
         rec = read_eth_ucy(p)
         assert isinstance(rec, Recording)

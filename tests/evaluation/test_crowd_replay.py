@@ -109,7 +109,21 @@ def test_degraded_and_closed_loop_small(tmp_path):
 def test_small_real_crowd_replay_config_end_to_end(tmp_path, capsys):
     """The CI config: a real zara1 replay through the CLI, every output file."""
     run = tmp_path / "ci"
-    assert main(["--config", str(REPO / "configs" / "ci_crowd_small.yaml"), "--run_dir", str(run), "--data_root", str(ROOT), "--progress", "false"]) == 0
+    assert (
+        main(
+            [
+                "--config",
+                str(REPO / "configs" / "ci_crowd_small.yaml"),
+                "--run_dir",
+                str(run),
+                "--data_root",
+                str(ROOT),
+                "--progress",
+                "false",
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "| crowd_replay | zara1 | all | destinations | 96 (" in out
     recs = [json.loads(line) for line in (run / "episodes.jsonl").read_text().splitlines()]

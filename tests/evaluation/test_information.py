@@ -170,7 +170,7 @@ def test_gsc_eval_runs_on_a_csv_log(tmp_path, capsys):
     (tmp_path / "lab.csv").write_text("\n".join(lines) + "\n")
     cfg = tmp_path / "c.yaml"
     cfg.write_text(f"""
-run_dir: {tmp_path / 'run'}
+run_dir: {tmp_path / "run"}
 progress: false
 plots: false
 scenarios:
@@ -178,7 +178,7 @@ scenarios:
     init_args:
       scenes: []
       logs:
-        - {{path: {tmp_path / 'lab.csv'}, unit_scale: 0.001, reader: {{columns: {{t: time, agent: who, x: x_mm, y: y_mm}}}}}}
+        - {{path: {tmp_path / "lab.csv"}, unit_scale: 0.001, reader: {{columns: {{t: time, agent: who, x: x_mm, y: y_mm}}}}}}
       stride: 6
       max_episodes_per_scene: 10
       human_model: {{class_path: gsc_torch.evaluation.ConstantTurnHumanModel}}

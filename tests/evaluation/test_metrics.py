@@ -65,8 +65,16 @@ def test_mean_distance_time_to_goal_and_length_ratio():
     ref[0, 0] = path[0, 0]
     cfg = MetricConfig(goal_radius=0.5)
     m = path_metrics(
-        path, reference=ref, destination=torch.tensor([[4.0, 0.0]], dtype=D64), dt=0.5, people=None, obstacles=None,
-        obstacle_radii=None, free_path=torch.tensor([True]), human_collision=torch.tensor([False]), config=cfg,
+        path,
+        reference=ref,
+        destination=torch.tensor([[4.0, 0.0]], dtype=D64),
+        dt=0.5,
+        people=None,
+        obstacles=None,
+        obstacle_radii=None,
+        free_path=torch.tensor([True]),
+        human_collision=torch.tensor([False]),
+        config=cfg,
     )
     assert math.isclose(float(m.mean_dist_human), 1.0)
     # the goal radius 0.5 is crossed at x = 3.5, half way between waypoints 3 and 4: t = 3.5 * 0.5 s
@@ -84,8 +92,17 @@ def test_time_to_goal_never_is_nan():
 
 def _kw(reference, destination, **over):
     cfg = MetricConfig()
-    kw = dict(reference=reference, destination=destination, dt=0.4, people=None, obstacles=None, obstacle_radii=None,
-              free_path=torch.tensor([True]), human_collision=torch.tensor([False]), config=cfg)
+    kw = dict(
+        reference=reference,
+        destination=destination,
+        dt=0.4,
+        people=None,
+        obstacles=None,
+        obstacle_radii=None,
+        free_path=torch.tensor([True]),
+        human_collision=torch.tensor([False]),
+        config=cfg,
+    )
     kw.update(over)
     return kw
 
@@ -136,8 +153,14 @@ def test_excess_collisions_are_zero_for_the_recorded_path_itself():
 
 
 def test_metric_config_checks_its_keys():
-    for bad in (dict(freeze_time=0.0), dict(freeze_speed=-1.0), dict(collision_radii=[]), dict(collision_radii=[0.3, -1]),
-                dict(bootstrap_samples=0), dict(person_radius=float("nan"))):
+    for bad in (
+        dict(freeze_time=0.0),
+        dict(freeze_speed=-1.0),
+        dict(collision_radii=[]),
+        dict(collision_radii=[0.3, -1]),
+        dict(bootstrap_samples=0),
+        dict(person_radius=float("nan")),
+    ):
         with pytest.raises(ValueError, match="metrics."):
             MetricConfig(**bad)
 

@@ -46,17 +46,41 @@ def test_readme_own_data_walkthrough(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr("sys.argv", ["gsc-train"])
 
     # 1. train with the shipped recipe (its logs: lab/*.csv with the lab's columns and millimetres)
-    gsc_train(["fit", f"--config={REPO / 'training' / 'human_logs.yaml'}", "--data.test_logs=[day1]",
-               "--model.lbfgs_max_iter=5", "--model.kmeans_restarts=1", "--trainer.logger=false", "--trainer.enable_progress_bar=false"])
+    gsc_train(
+        [
+            "fit",
+            f"--config={REPO / 'training' / 'human_logs.yaml'}",
+            "--data.test_logs=[day1]",
+            "--model.lbfgs_max_iter=5",
+            "--model.kmeans_restarts=1",
+            "--trainer.logger=false",
+            "--trainer.enable_progress_bar=false",
+        ]
+    )
     ckpt = tmp_path / "runs" / "human_logs" / "human_model.pt"
     model = HumanIntentModel.from_checkpoint(ckpt)
     card = ckpt.with_suffix(".md").read_text()
     assert "| day1 | day1.csv | day1 | test |" in card and "| Kalman filter" in card
 
     # 2. predict on the held-out log
-    assert gsc_predict(["--model", str(ckpt), "--log", "lab/day1.csv", "--unit_scale", "0.001",
-                        "--columns", "{t: stamp, agent: person, x: px_mm, y: py_mm}", "--max_gap", "0.45",
-                        "--out", "runs/pred/day1.ndjson", "--plot_agents", "[3]"]) in (0, None)
+    assert gsc_predict(
+        [
+            "--model",
+            str(ckpt),
+            "--log",
+            "lab/day1.csv",
+            "--unit_scale",
+            "0.001",
+            "--columns",
+            "{t: stamp, agent: person, x: px_mm, y: py_mm}",
+            "--max_gap",
+            "0.45",
+            "--out",
+            "runs/pred/day1.ndjson",
+            "--plot_agents",
+            "[3]",
+        ]
+    ) in (0, None)
     lines = (tmp_path / "runs" / "pred" / "day1.ndjson").read_text().splitlines()
     first = json.loads(lines[0])
     assert len(lines) > 100 and first["horizon"] == model.horizon and (tmp_path / "runs" / "pred" / "agent_3.png").is_file()
@@ -80,8 +104,12 @@ def _plaza_scenario(root, **kw):
     from gsc_torch.evaluation import ConstantTurnHumanModel, CrowdReplayScenario
     from gsc_torch.models import HomotopyPlanner, RobotIntentModel
 
-    log = {"path": str(root / "eth_ucy" / "processed" / "crowds_zara01.txt"), "format": "eth_ucy", "name": "plaza",
-           "reader": {"seconds_per_frame": 0.04}}
+    log = {
+        "path": str(root / "eth_ucy" / "processed" / "crowds_zara01.txt"),
+        "format": "eth_ucy",
+        "name": "plaza",
+        "reader": {"seconds_per_frame": 0.04},
+    }
     robot = RobotIntentModel(HomotopyPlanner(horizon=12, dt=0.4, max_speed=1.8, num_candidates=8, iterations=10), noise=0.0025)
     return CrowdReplayScenario([], ConstantTurnHumanModel(), robot, logs=[log], stride=6, max_episodes_per_scene=8, **kw)
 
@@ -107,8 +135,14 @@ def test_an_obstacle_map_reaches_the_robot_belief_and_the_metrics_and_known_dest
     # every mode of the robot belief now passes the pillar; before, the best one went through it
     modes = unflatten_trajectory(b1.robot.loc)[0][torch.isfinite(b1.robot.logits[0])]
     assert float(obstacle_clearance(best[None], b1.obstacles, b1.obstacle_radii, platform_radius=0.0)) < 0
-    assert float(obstacle_clearance(modes, b1.obstacles.expand(len(modes), -1, -1), b1.obstacle_radii.expand(len(modes), -1),
-                                    platform_radius=0.0).min()) > 0
+    assert (
+        float(
+            obstacle_clearance(
+                modes, b1.obstacles.expand(len(modes), -1, -1), b1.obstacle_radii.expand(len(modes), -1), platform_radius=0.0
+            ).min()
+        )
+        > 0
+    )
     assert torch.equal(walled.destinations["plaza"].centres, torch.tensor([[0.0, 0.0], [9.0, 9.0]], dtype=torch.float64))
     assert free.destinations["plaza"].centres.shape[0] > 2
 
@@ -133,8 +167,15 @@ def test_a_robot_model_per_scene_dispatches_to_the_scenes_fitted_values(tmp_path
     from gsc_torch.models import HomotopyPlanner, RobotIntentModel
 
     a, b = write_plaza(tmp_path / "a", walkers=30, seed=0), write_plaza(tmp_path / "b", walkers=30, seed=1)
-    logs = [{"path": str(r / "eth_ucy" / "processed" / "crowds_zara01.txt"), "format": "eth_ucy", "name": n,
-             "reader": {"seconds_per_frame": 0.04}} for r, n in ((a, "hall"), (b, "yard"))]
+    logs = [
+        {
+            "path": str(r / "eth_ucy" / "processed" / "crowds_zara01.txt"),
+            "format": "eth_ucy",
+            "name": n,
+            "reader": {"seconds_per_frame": 0.04},
+        }
+        for r, n in ((a, "hall"), (b, "yard"))
+    ]
     planner = HomotopyPlanner(horizon=12, dt=0.4, max_speed=1.8, num_candidates=8, iterations=10)
     ck = {"hall": str(REPO / "checkpoints" / "robot_loo_zara1.pt"), "yard": str(REPO / "checkpoints" / "robot_loo_eth.pt")}
     kw = dict(stride=6, max_episodes_per_scene=4)

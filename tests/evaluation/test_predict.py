@@ -35,11 +35,20 @@ def lab_csv(tmp_path_factory) -> Path:
 
 def test_predictions_file_equals_the_models_predict(lab_csv, tmp_path):
     out = tmp_path / "pred" / "lab.ndjson"
-    res = predict_log(MODEL, str(lab_csv), out=str(out), unit_scale=0.001, columns={"t": "stamp", "agent": "id", "x": "px", "y": "py"},
-                      stride=4, plot_agents=["10"])
+    res = predict_log(
+        MODEL,
+        str(lab_csv),
+        out=str(out),
+        unit_scale=0.001,
+        columns={"t": "stamp", "agent": "id", "x": "px", "y": "py"},
+        stride=4,
+        plot_agents=["10"],
+    )
     recs = read_predictions(out)
     assert res["windows"] == len(recs) > 20 and Path(res["plots"][0]).read_bytes()[:4] == b"\x89PNG"
-    (rec, _), = load_logs([LogSpec(str(lab_csv), unit_scale=0.001, reader={"columns": {"t": "stamp", "agent": "id", "x": "px", "y": "py"}})], 0.4)
+    ((rec, _),) = load_logs(
+        [LogSpec(str(lab_csv), unit_scale=0.001, reader={"columns": {"t": "stamp", "agent": "id", "x": "px", "y": "py"}})], 0.4
+    )
     w = extract_windows(rec, 8, 12, 0.4, stride=4, dtype=torch.float64)
     gm = HumanCheckpoint(MODEL).predict(w.obs, horizon=12)
     for i in (0, len(recs) // 2, len(recs) - 1):
@@ -54,8 +63,21 @@ def test_predictions_file_equals_the_models_predict(lab_csv, tmp_path):
 
 
 def test_cli_one_line_errors(lab_csv, tmp_path, capsys):
-    assert main(["--model", MODEL, "--log", str(lab_csv), "--out", str(tmp_path / "p.ndjson"),
-                 "--columns", "{t: stamp, agent: id, x: px, y: py}"]) == 2  # millimetres read as metres
+    assert (
+        main(
+            [
+                "--model",
+                MODEL,
+                "--log",
+                str(lab_csv),
+                "--out",
+                str(tmp_path / "p.ndjson"),
+                "--columns",
+                "{t: stamp, agent: id, x: px, y: py}",
+            ]
+        )
+        == 2
+    )  # millimetres read as metres
     assert "median walking speed" in capsys.readouterr().err
     assert main(["--model", MODEL, "--log", str(tmp_path / "none.csv")]) == 2
     assert "not found" in capsys.readouterr().err

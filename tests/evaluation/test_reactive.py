@@ -54,7 +54,9 @@ def test_social_force_closed_loop_is_deterministic_and_scored(tmp_path):
     robot = RobotIntentModel(HomotopyPlanner(horizon=12, dt=0.4, max_speed=1.8, num_candidates=8, iterations=10), noise=0.0025)
 
     def make() -> ClosedLoopScenario:
-        return ClosedLoopScenario(["zara1"], ConstantTurnHumanModel(), robot, steps=6, stride=8, max_episodes_per_scene=4, crowd="social_force")
+        return ClosedLoopScenario(
+            ["zara1"], ConstantTurnHumanModel(), robot, steps=6, stride=8, max_episodes_per_scene=4, crowd="social_force"
+        )
 
     a, b = make(), make()
     a.setup(RunContext(data_root=str(root)))
@@ -67,8 +69,14 @@ def test_social_force_closed_loop_is_deterministic_and_scored(tmp_path):
     ref = a.reference_rollout(ba)
     assert ref.people is not None and not torch.equal(ref.path, ra.path)
 
-    ev = Evaluation([make()], {"gsc": GSCArbiter(), "csc": MixtureLinearBlendArbiter()}, run_dir=str(tmp_path / "run"),
-                    data_root=str(root), plots=False, progress=False)
+    ev = Evaluation(
+        [make()],
+        {"gsc": GSCArbiter(), "csc": MixtureLinearBlendArbiter()},
+        run_dir=str(tmp_path / "run"),
+        data_root=str(root),
+        plots=False,
+        progress=False,
+    )
     out = ev.run()
     recs = out["records"]
     assert {r["crowd"] for r in recs} == {"social_force"}

@@ -51,8 +51,16 @@ def _records(run: Path) -> list[dict]:
 
 
 def _ev(run: Path, **kw) -> Evaluation:
-    return Evaluation([ObstacleForkScenario(jitter=0.3)], {"gsc": GSCArbiter(), "csc": MixtureLinearBlendArbiter()},
-                      seeds=list(range(6)), run_dir=str(run), chunk_size=2, plots=False, progress=False, **kw)
+    return Evaluation(
+        [ObstacleForkScenario(jitter=0.3)],
+        {"gsc": GSCArbiter(), "csc": MixtureLinearBlendArbiter()},
+        seeds=list(range(6)),
+        run_dir=str(run),
+        chunk_size=2,
+        plots=False,
+        progress=False,
+        **kw,
+    )
 
 
 def test_a_second_run_on_a_locked_folder_refuses_at_once_naming_the_holder(tmp_path, capsys):
@@ -112,8 +120,17 @@ def test_a_swapped_checkpoint_and_a_touched_data_file_refuse_a_resume(tmp_path):
             return [str(tmp_path / "log.csv")]
 
     (tmp_path / "log.csv").write_text("a")
-    mk = lambda: Evaluation([WithData(jitter=0.3)], {"gsc": GSCArbiter()}, seeds=[0], run_dir=str(tmp_path / "r2"),  # noqa: E731
-                            plots=False, progress=False)
+
+    def mk():
+        return Evaluation(
+            [WithData(jitter=0.3)],
+            {"gsc": GSCArbiter()},
+            seeds=[0],
+            run_dir=str(tmp_path / "r2"),  # noqa: E731
+            plots=False,
+            progress=False,
+        )
+
     mk().run()
     (tmp_path / "log.csv").write_text("ab")
     with pytest.raises(RunFolderError, match="data .*log.csv.* changed"):
@@ -159,8 +176,12 @@ def test_sigkill_mid_run_loses_at_most_one_chunk_and_resumes_exactly(tmp_path):
     assert main(["--config", _cfg(tmp_path, ref, seeds=24, chunk=2, name="ref.yaml")]) == 0
     run = tmp_path / "run"
     cfg = _cfg(tmp_path, run, seeds=24, chunk=2, name="run.yaml")
-    p = subprocess.Popen([sys.executable, "-m", "gsc_torch.evaluation.cli", "--config", cfg], cwd=str(tmp_path),
-                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    p = subprocess.Popen(
+        [sys.executable, "-m", "gsc_torch.evaluation.cli", "--config", cfg],
+        cwd=str(tmp_path),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     deadline = time.time() + 120
     while time.time() < deadline and len(list((run / "records").glob("*.jsonl"))) < 3:
         time.sleep(0.05)
@@ -172,8 +193,9 @@ def test_sigkill_mid_run_loses_at_most_one_chunk_and_resumes_exactly(tmp_path):
     assert _records(run) == _records(ref)
 
 
-@pytest.mark.skipif(shutil.which("torchrun") is None and not (Path(sys.executable).parent / "torchrun").exists(),
-                    reason="torchrun not installed")
+@pytest.mark.skipif(
+    shutil.which("torchrun") is None and not (Path(sys.executable).parent / "torchrun").exists(), reason="torchrun not installed"
+)
 def test_torchrun_two_processes_equal_one(tmp_path):
     one = tmp_path / "one"
     assert main(["--config", _cfg(tmp_path, one, seeds=10, chunk=2, name="one.yaml")]) == 0
@@ -181,8 +203,14 @@ def test_torchrun_two_processes_equal_one(tmp_path):
     cfg = _cfg(tmp_path, two, seeds=10, chunk=2, name="two.yaml")
     torchrun = shutil.which("torchrun") or str(Path(sys.executable).parent / "torchrun")
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    out = subprocess.run([torchrun, "--nproc_per_node", "2", "--master_port", "29517", "-m", "gsc_torch.evaluation.cli",
-                          "--config", cfg], cwd=str(tmp_path), env=env, capture_output=True, text=True, timeout=300)
+    out = subprocess.run(
+        [torchrun, "--nproc_per_node", "2", "--master_port", "29517", "-m", "gsc_torch.evaluation.cli", "--config", cfg],
+        cwd=str(tmp_path),
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert out.returncode == 0, out.stderr[-2000:]
     assert _records(two) == _records(one)
     assert out.stdout.count("paired on the same episodes") == 1  # rank 0 alone summarises

@@ -24,7 +24,12 @@ def _fork_eval(run_dir: Path, **kw) -> Evaluation:
     return Evaluation(
         [ObstacleForkScenario(jitter=0.3)],
         {"gsc": GSCArbiter(), "csc": MixtureLinearBlendArbiter(), "switch": SwitchingArbiter()},
-        seeds=list(range(10)), run_dir=str(run_dir), chunk_size=3, plots=False, progress=False, **kw,
+        seeds=list(range(10)),
+        run_dir=str(run_dir),
+        chunk_size=3,
+        plots=False,
+        progress=False,
+        **kw,
     )
 
 
@@ -33,7 +38,15 @@ def test_cli_fig5_config_end_to_end(tmp_path, capsys):
     assert main(["--config", str(REPO / "configs" / "fig5.yaml"), "--run_dir", str(run), "--timing_repeats", "1"]) == 0
     out = capsys.readouterr().out
     assert "paired on the same episodes" in out and "| fig5 | fork | all | – | 1 (1) | 100.0 | 0.0 |" in out  # CSC fails, GSC not
-    for f in ("config.yaml", "episodes.jsonl", "summary.md", "summary.json", "run.json", "plots/scene_fig5_0.png", "plots/metrics_fig5.png"):
+    for f in (
+        "config.yaml",
+        "episodes.jsonl",
+        "summary.md",
+        "summary.json",
+        "run.json",
+        "plots/scene_fig5_0.png",
+        "plots/metrics_fig5.png",
+    ):
         assert (run / f).is_file(), f
     assert (run / "plots" / "scene_fig5_0.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     recs = {r["arbiter"]: r for r in map(json.loads, (run / "episodes.jsonl").read_text().splitlines())}
@@ -84,8 +97,9 @@ def test_resume_after_kill_loses_and_duplicates_nothing(tmp_path, monkeypatch):
 
 def test_resume_refuses_another_config(tmp_path):
     _fork_eval(tmp_path / "run").run()
-    ev = Evaluation([ObstacleForkScenario(jitter=0.5)], {"gsc": GSCArbiter()}, seeds=[0], run_dir=str(tmp_path / "run"),
-                    plots=False, progress=False)
+    ev = Evaluation(
+        [ObstacleForkScenario(jitter=0.5)], {"gsc": GSCArbiter()}, seeds=[0], run_dir=str(tmp_path / "run"), plots=False, progress=False
+    )
     with pytest.raises(RuntimeError, match="another run: config changed"):
         ev.run()
 
@@ -130,17 +144,21 @@ def test_bad_config_names_the_key(tmp_path, capsys, extra, message):
 
 
 def test_bad_scenario_argument_names_it(tmp_path, capsys):
-    cfg = _write(tmp_path, BASE.format(run=tmp_path / "r").replace(
-        "ObstacleForkScenario", "ObstacleForkScenario\n    init_args: {humn_weights: [0.8, 0.2]}"))
+    cfg = _write(
+        tmp_path,
+        BASE.format(run=tmp_path / "r").replace("ObstacleForkScenario", "ObstacleForkScenario\n    init_args: {humn_weights: [0.8, 0.2]}"),
+    )
     with pytest.raises(SystemExit):
         main(["--config", cfg])
     assert "humn_weights" in capsys.readouterr().err
 
 
 def test_missing_data_folder_is_a_clear_error(tmp_path, capsys):
-    cfg = _write(tmp_path, f"""
-run_dir: {tmp_path / 'r'}
-data_root: {tmp_path / 'no_data_here'}
+    cfg = _write(
+        tmp_path,
+        f"""
+run_dir: {tmp_path / "r"}
+data_root: {tmp_path / "no_data_here"}
 scenarios:
   - class_path: gsc_torch.evaluation.CrowdReplayScenario
     init_args:
@@ -149,7 +167,8 @@ scenarios:
       robot_model: {{class_path: gsc_torch.evaluation.DetourRobotModel}}
 arbiters:
   gsc: {{class_path: gsc_torch.GSCArbiter}}
-""")
+""",
+    )
     assert main(["--config", cfg]) == 2
     err = capsys.readouterr().err
     assert "data_root=" in err and "no_data_here" in err and "eth_ucy" in err

@@ -19,7 +19,7 @@ CSC = {
 def _run(scenario: ObstacleForkScenario, arbiters: dict, tmp_path) -> dict:
     ev = Evaluation([scenario], arbiters, run_dir=str(tmp_path / "run"), plots=False, progress=False)
     ev.setup()
-    (s, _, specs), = ev.chunks()
+    ((s, _, specs),) = ev.chunks()
     recs = ev.run_chunk(s, specs)
     return {r["arbiter"]: r for r in recs}
 

@@ -24,9 +24,7 @@ def test_mcnemar_small_cases_by_enumeration():
     for n in range(1, 11):
         for b in range(n + 1):
             c = n - b
-            extreme = sum(
-                1 for signs in itertools.product((0, 1), repeat=n) if min(sum(signs), n - sum(signs)) <= min(b, c)
-            )
+            extreme = sum(1 for signs in itertools.product((0, 1), repeat=n) if min(sum(signs), n - sum(signs)) <= min(b, c))
             assert math.isclose(mcnemar_exact(b, c), min(1.0, extreme / 2**n), rel_tol=1e-12)
 
 

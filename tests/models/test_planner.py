@@ -176,7 +176,7 @@ def _mixed_batch(dtype: torch.dtype = torch.float64):
     obs[3] = float("nan")  # no obstacles at all
     radii = 0.3 + 0.3 * torch.rand(B, M, generator=g, dtype=dtype)
     t = torch.arange(1, T + 1, dtype=dtype) * 0.4
-    crowd = (goal[:, None, None] + torch.tensor([1.0, 0.0], dtype=dtype) - t[None, :, None, None] * d[:, None, None] / 4.8)
+    crowd = goal[:, None, None] + torch.tensor([1.0, 0.0], dtype=dtype) - t[None, :, None, None] * d[:, None, None] / 4.8
     crowd = crowd + 0.3 * torch.randn(B, 1, 1, 2, generator=g, dtype=dtype)
     crowd[2] = float("nan")
     return start, goal, obs, radii, crowd
@@ -188,7 +188,11 @@ def test_batched_equals_per_problem_loop() -> None:
     batched = planner(start, goal, obs, radii, crowd=crowd, generator=torch.Generator().manual_seed(7))
     for b in range(start.shape[0]):
         one = planner(
-            start[b : b + 1], goal[b : b + 1], obs[b : b + 1], radii[b : b + 1], crowd=crowd[b : b + 1],
+            start[b : b + 1],
+            goal[b : b + 1],
+            obs[b : b + 1],
+            radii[b : b + 1],
+            crowd=crowd[b : b + 1],
             generator=torch.Generator().manual_seed(7),
         )
         assert torch.equal(one.valid[0], batched.valid[b])

@@ -166,9 +166,7 @@ def test_fig5_gsc_goes_left_blending_hits_the_obstacle() -> None:
     # the human's two intents: the same two ways around, slightly offset, own flexibility
     Kh = rbf_time_covariance(model.planner.times, 1.6, 0.1, 1e-4, condition_on_start=True)
     h_mean = torch.stack([plan.paths[0, left], plan.paths[0, right]])[None] + 0.05
-    human = GaussianMixture.from_trajectories(
-        torch.tensor([[0.8, 0.2]], dtype=torch.float64).log(), h_mean, Kh.expand(1, 2, 2, 12, 12)
-    )
+    human = GaussianMixture.from_trajectories(torch.tensor([[0.8, 0.2]], dtype=torch.float64).log(), h_mean, Kh.expand(1, 2, 2, 12, 12))
     gsc = GSCArbiter()(human, robot)
     assert not bool(gsc.stop)
     path = unflatten_trajectory(gsc.command)  # 1 x T x 2

@@ -81,8 +81,12 @@ def test_invariant_to_permuting_components(p):
         torch.testing.assert_close(a.command, b.command, rtol=1e-7, atol=1e-7)
         assert bool(a.stop) == bool(b.stop)
     x = torch.randn(3, h.event_size, generator=g, dtype=D64)
-    torch.testing.assert_close(delta_product(h, r).unnormalized_log_prob(x),
-                               delta_product(_permuted(h, ph), _permuted(r, pr)).unnormalized_log_prob(x), rtol=1e-9, atol=1e-9)
+    torch.testing.assert_close(
+        delta_product(h, r).unnormalized_log_prob(x),
+        delta_product(_permuted(h, ph), _permuted(r, pr)).unnormalized_log_prob(x),
+        rtol=1e-9,
+        atol=1e-9,
+    )
 
 
 @SETTINGS

@@ -104,8 +104,9 @@ def test_leave_one_recording_out_and_given_lists(lab_logs):
     assert {r["name"]: r["split"] for r in lists.recordings} == {"day0": "train", "day1": "unused", "day2": "test"}
     assert len(lists.train) == per["day0"] and len(lists.test) == per["day2"]
     # a glob spec with a name is one group of recordings: patterns match the group too
-    grouped = TrajectoryDataModule(logs=[LogSpec(path=str(lab_logs / "day[01].csv"), name="week1"), str(lab_logs / "day2.csv")],
-                                   test_logs=["week1"], horizon=6)
+    grouped = TrajectoryDataModule(
+        logs=[LogSpec(path=str(lab_logs / "day[01].csv"), name="week1"), str(lab_logs / "day2.csv")], test_logs=["week1"], horizon=6
+    )
     grouped.setup()
     assert {r["name"]: r["split"] for r in grouped.recordings} == {"week1/day0": "test", "week1/day1": "test", "day2": "train"}
 
@@ -169,7 +170,9 @@ def test_gsc_train_fit_on_logs_writes_the_checkpoint_and_a_model_card(lab_logs, 
 
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr("sys.argv", ["gsc-train"])
-    monkeypatch.setenv("JSONARGPARSE_DEPRECATION_WARNINGS", "off")  # as gsc-train's main() sets it  # LightningCLI(args=...) warns when sys.argv has pytest's arguments
+    monkeypatch.setenv(
+        "JSONARGPARSE_DEPRECATION_WARNINGS", "off"
+    )  # as gsc-train's main() sets it  # LightningCLI(args=...) warns when sys.argv has pytest's arguments
     out = tmp_path / "model.pt"
     recipe = Path(__file__).resolve().parents[2] / "training" / "human_logs.yaml"
     build_cli(
@@ -189,8 +192,15 @@ def test_gsc_train_fit_on_logs_writes_the_checkpoint_and_a_model_card(lab_logs, 
     model = HumanIntentModel.from_checkpoint(out)
     assert model.horizon == 6
     card = out.with_suffix(".md").read_text()
-    for needle in ("Source `logs`", "Split: `leave_one_out`, leave out ['day2']", "| day0 |", "| day2 |",
-                   "| this model (most likely mode) |", "| Kalman filter", "| constant velocity |"):
+    for needle in (
+        "Source `logs`",
+        "Split: `leave_one_out`, leave out ['day2']",
+        "| day0 |",
+        "| day2 |",
+        "| this model (most likely mode) |",
+        "| Kalman filter",
+        "| constant velocity |",
+    ):
         assert needle in card, needle
     meta = torch.load(out, weights_only=True)["meta"]
     assert meta["source"] == "logs" and [r["split"] for r in meta["recordings"]] == ["train", "train", "test"]
@@ -224,8 +234,17 @@ def test_the_robot_belief_trains_on_logs_too_and_never_sees_the_test_part(lab_lo
     monkeypatch.setenv("JSONARGPARSE_DEPRECATION_WARNINGS", "off")
     recipe = Path(__file__).resolve().parents[2] / "training" / "robot_loo.yaml"
     out = tmp_path / "robot.pt"
-    build_cli(["fit", f"--config={recipe}", f"--data.logs=[{lab_logs}/*.csv]", "--data.test_logs=[day2]",
-               "--trainer.logger=false", f"--trainer.callbacks.path={out}", "--model.max_problems=40"])
+    build_cli(
+        [
+            "fit",
+            f"--config={recipe}",
+            f"--data.logs=[{lab_logs}/*.csv]",
+            "--data.test_logs=[day2]",
+            "--trainer.logger=false",
+            f"--trainer.callbacks.path={out}",
+            "--model.max_problems=40",
+        ]
+    )
     ck = read_robot_checkpoint(out)
     assert ck["meta"]["train_scenes"] == ["day0", "day1"] and ck["meta"]["test_scenes"] == ["day2"]
     assert all(v > 0 for v in ck["fitted"].values())

@@ -112,11 +112,15 @@ def test_ddp_two_processes_match_one(tmp_path: Path) -> None:
     main(common + [f"--trainer.logger.init_args.save_dir={one}"])
     two = tmp_path / "two"
     env = {**os.environ, "PYTHONWARNINGS": "ignore"}
-    cmd = [sys.executable, "-m", "gsc_torch.training.cli"] + common + [
-        f"--trainer.logger.init_args.save_dir={two}",
-        "--trainer.strategy=ddp",
-        "--trainer.devices=2",
-    ]
+    cmd = (
+        [sys.executable, "-m", "gsc_torch.training.cli"]
+        + common
+        + [
+            f"--trainer.logger.init_args.save_dir={two}",
+            "--trainer.strategy=ddp",
+            "--trainer.devices=2",
+        ]
+    )
     proc = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     a = HumanIntentModel.from_checkpoint(next(one.rglob("human_model.pt")))
@@ -201,7 +205,6 @@ def test_robot_module_recovers_known_parameters_on_synthetic_paths() -> None:
     assert fit["matched_rate"] > 0.95
     assert abs(fit["lengthscale"] - ls) < 0.15 * ls and abs(fit["outputscale"] - os_) < 0.25 * os_, fit
     assert abs(fit["temperature"] - true_tau) < 0.3 * true_tau, fit
-
 
 
 @needs_data

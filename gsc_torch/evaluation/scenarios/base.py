@@ -101,8 +101,12 @@ class EpisodeBatch:
             return v
 
         return EpisodeBatch(
-            specs=[self.specs[i] for i in idx.tolist()], dt=self.dt,
-            **{k: pick(getattr(self, k)) for k in ("start", "goal", "reference", "people", "obstacles", "obstacle_radii", "human", "robot", "observed")},
+            specs=[self.specs[i] for i in idx.tolist()],
+            dt=self.dt,
+            **{
+                k: pick(getattr(self, k))
+                for k in ("start", "goal", "reference", "people", "obstacles", "obstacle_radii", "human", "robot", "observed")
+            },
             extra={k: pick(v) for k, v in self.extra.items()},
         )
 
@@ -216,4 +220,3 @@ class Scenario:
         out, sec = _arbitrate(arbiter, batch.human, batch.robot, batch.hold(), self.context.timing_repeats)
         path = torch.cat([batch.start[:, None], unflatten_trajectory(out.command)], 1)
         return Rollout(path, out.stop, sec, 1, out, out.pruned_mass)
-

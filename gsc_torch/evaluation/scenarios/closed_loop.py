@@ -61,8 +61,11 @@ class SocialForceCrowd:
 
         self.dtype = torch.float64
         self.sim = socialforce.Simulator(
-            ped_ped=socialforce.potentials.PedPedPotential(v0=v0, sigma=sigma), delta_t=dt, tau=tau,
-            oversampling=oversampling, dtype=self.dtype,
+            ped_ped=socialforce.potentials.PedPedPotential(v0=v0, sigma=sigma),
+            delta_t=dt,
+            tau=tau,
+            oversampling=oversampling,
+            dtype=self.dtype,
         )
         self.dt = dt
         B, _, M, _ = people.shape
@@ -167,8 +170,9 @@ class ClosedLoopScenario(CrowdReplayScenario):
         super().__init__(*args, **kwargs)
         if not isinstance(steps, int) or steps < 1:
             raise ValueError(f"steps must be an int >= 1, got {steps!r}")
-        check_numbers(positive=dict(lookahead=lookahead, platform_max_speed=platform_max_speed),
-                      nonnegative=dict(operator_noise=operator_noise))
+        check_numbers(
+            positive=dict(lookahead=lookahead, platform_max_speed=platform_max_speed), nonnegative=dict(operator_noise=operator_noise)
+        )
         if crowd not in ("replay", "social_force"):
             raise ValueError(f"crowd must be 'replay' or 'social_force', got {crowd!r}")
         if crowd == "social_force" and self.crowd_forecast == "recorded":

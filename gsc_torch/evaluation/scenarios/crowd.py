@@ -211,19 +211,29 @@ class CrowdReplayScenario(Scenario):
             raise ValueError("give scenes (ETH/UCY scene names) or logs (your own recordings, with scenes: []), or both")
         if not hasattr(human_model, "predict"):
             raise TypeError(f"human_model {type(human_model).__name__} has no predict(obs, horizon) method")
-        for k, v, lo in (("stride", stride, 1), ("obs_len", obs_len, 2), ("horizon", horizon, 1), ("robot_batch_size", robot_batch_size, 1),
-                         ("num_destinations", num_destinations, 1), ("max_destinations", max_destinations, 1),
-                         ("max_robot_modes", max_robot_modes, 1)):
+        for k, v, lo in (
+            ("stride", stride, 1),
+            ("obs_len", obs_len, 2),
+            ("horizon", horizon, 1),
+            ("robot_batch_size", robot_batch_size, 1),
+            ("num_destinations", num_destinations, 1),
+            ("max_destinations", max_destinations, 1),
+            ("max_robot_modes", max_robot_modes, 1),
+        ):
             if not isinstance(v, int) or v < lo:
                 raise ValueError(f"{k} must be an int >= {lo}, got {v!r}")
         if max_episodes_per_scene is not None and (not isinstance(max_episodes_per_scene, int) or max_episodes_per_scene < 1):
             raise ValueError(f"max_episodes_per_scene must be an int >= 1 or null, got {max_episodes_per_scene!r}")
-        check_numbers(positive=dict(dt=dt, planner_range=planner_range, min_reach_speed=min_reach_speed),
-                      nonnegative=dict(goal_noise=goal_noise, min_speed=min_speed))
+        check_numbers(
+            positive=dict(dt=dt, planner_range=planner_range, min_reach_speed=min_reach_speed),
+            nonnegative=dict(goal_noise=goal_noise, min_speed=min_speed),
+        )
         if crowd_forecast not in ("constant_velocity", "recorded", "static"):
             raise ValueError(f"crowd_forecast must be constant_velocity, recorded or static, got {crowd_forecast!r}")
         if robot_speed not in ("planner", "operator") or not 1 <= speed_window < obs_len:
-            raise ValueError(f"robot_speed must be planner or operator and 1 <= speed_window < obs_len; got {robot_speed!r}, {speed_window}")
+            raise ValueError(
+                f"robot_speed must be planner or operator and 1 <= speed_window < obs_len; got {robot_speed!r}, {speed_window}"
+            )
         if robot_goal not in ROBOT_GOALS:
             raise ValueError(f"robot_goal must be one of {list(ROBOT_GOALS)}, got {robot_goal!r}")
         if not 0.0 <= destination_split < 1.0:
@@ -349,8 +359,14 @@ class CrowdReplayScenario(Scenario):
         agent, t0 = tab.agents[a], float(tab.windows.t0[i])
         scene_file = tab.name  # e.g. "univ/students003"
         return f"{self.name}|{scene_file}|{agent}|{t0:.2f}", {
-            "scenario": self.name, "scene": tab.scene, "recording": scene_file, "agent": agent, "t0": round(t0, 4),
-            "cluster": f"{scene_file}/{agent}", "robot_goal": self.robot_goal, "crowd_forecast": self.crowd_forecast,
+            "scenario": self.name,
+            "scene": tab.scene,
+            "recording": scene_file,
+            "agent": agent,
+            "t0": round(t0, 4),
+            "cluster": f"{scene_file}/{agent}",
+            "robot_goal": self.robot_goal,
+            "crowd_forecast": self.crowd_forecast,
             "oracle": self.oracle,
         }
 
@@ -446,8 +462,14 @@ class CrowdReplayScenario(Scenario):
         return torch.where(ok, step, torch.zeros_like(step)).sum(-1) / (n * self.dt)
 
     def _plan(
-        self, start: torch.Tensor, goal: torch.Tensor, forecast: torch.Tensor, history: torch.Tensor | None = None,
-        obstacles: torch.Tensor | None = None, radii: torch.Tensor | None = None, scene: str | None = None,
+        self,
+        start: torch.Tensor,
+        goal: torch.Tensor,
+        forecast: torch.Tensor,
+        history: torch.Tensor | None = None,
+        obstacles: torch.Tensor | None = None,
+        radii: torch.Tensor | None = None,
+        scene: str | None = None,
     ) -> GaussianMixture:
         """The robot model's belief towards one goal per problem: the scene's static obstacles
         (``(B x N x 2)``, NaN rows = none; ``None``: no obstacles), the relevant crowd's forecast.
@@ -482,7 +504,12 @@ class CrowdReplayScenario(Scenario):
         return robot
 
     def robot_goals(
-        self, specs: Sequence[EpisodeSpec], start: torch.Tensor, history: torch.Tensor, destination: torch.Tensor, oracle_goal: torch.Tensor | None
+        self,
+        specs: Sequence[EpisodeSpec],
+        start: torch.Tensor,
+        history: torch.Tensor,
+        destination: torch.Tensor,
+        oracle_goal: torch.Tensor | None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """The robot's goals ``(B x G x 2)`` and their log prior weights ``(B x G)`` (``-inf`` = unused).
 
@@ -527,8 +554,13 @@ class CrowdReplayScenario(Scenario):
         return goals, logw
 
     def _robot(
-        self, specs: Sequence[EpisodeSpec], start: torch.Tensor, history: torch.Tensor, forecast: torch.Tensor,
-        destination: torch.Tensor, oracle_goal: torch.Tensor | None = None,
+        self,
+        specs: Sequence[EpisodeSpec],
+        start: torch.Tensor,
+        history: torch.Tensor,
+        forecast: torch.Tensor,
+        destination: torch.Tensor,
+        oracle_goal: torch.Tensor | None = None,
     ) -> tuple[GaussianMixture, torch.Tensor]:
         """The robot belief ``(B x G·P x D)`` over the goals of :meth:`robot_goals`, and the goals.
 
@@ -548,10 +580,17 @@ class CrowdReplayScenario(Scenario):
         plans, plan_order = [], []
         for sc, idx_list in groups.items():
             idx = b_of[torch.tensor(idx_list, dtype=torch.long)]
-            plans.append(self._plan(
-                start[idx], goals.flatten(0, 1)[rows[idx_list]], forecast[idx], history[idx],
-                None if obst is None else obst[idx], None if radii is None else radii[idx], scene=sc,
-            ))
+            plans.append(
+                self._plan(
+                    start[idx],
+                    goals.flatten(0, 1)[rows[idx_list]],
+                    forecast[idx],
+                    history[idx],
+                    None if obst is None else obst[idx],
+                    None if radii is None else radii[idx],
+                    scene=sc,
+                )
+            )
             plan_order += idx_list
         part = plans[0] if len(plans) == 1 else cat_mixtures(plans, torch.argsort(torch.tensor(plan_order)))
         P, Dm = part.num_components, part.event_size
@@ -626,9 +665,18 @@ class CrowdReplayScenario(Scenario):
         robot, goals = self._robot(specs, start, obs, self._forecast(people, T), dest, oracle)
         obst, radii = self.scene_obstacles(specs, start.dtype)
         return EpisodeBatch(
-            specs=list(specs), dt=self.dt, start=start, goal=dest, reference=reference,
-            people=people[:, 1 : T + 2], obstacles=obst, obstacle_radii=radii, human=human, robot=robot,
-            observed=seen, extra={"ego": ego, "people_all": people, "people_dest": g["people_dest"], "robot_goals": goals},
+            specs=list(specs),
+            dt=self.dt,
+            start=start,
+            goal=dest,
+            reference=reference,
+            people=people[:, 1 : T + 2],
+            obstacles=obst,
+            obstacle_radii=radii,
+            human=human,
+            robot=robot,
+            observed=seen,
+            extra={"ego": ego, "people_all": people, "people_dest": g["people_dest"], "robot_goals": goals},
         )
 
 
@@ -698,5 +746,3 @@ class DegradedTeleopScenario(CrowdReplayScenario):
         older = keep[:, :newest].any(-1)
         keep[:, newest - 1] |= ~older  # at least two measurements to estimate a velocity
         return torch.where(keep[..., None], obs, torch.full_like(obs, float("nan")))
-
-

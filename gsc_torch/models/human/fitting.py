@@ -111,7 +111,9 @@ def precompute(model: HumanIntentModel, obs: torch.Tensor, fut: torch.Tensor, ch
 
 
 @torch.no_grad()
-def init_modes(model: HumanIntentModel, stats: TrainingStatistics, generator: torch.Generator | None = None, restarts: int = 3) -> torch.Tensor:
+def init_modes(
+    model: HumanIntentModel, stats: TrainingStatistics, generator: torch.Generator | None = None, restarts: int = 3
+) -> torch.Tensor:
     """Offsets by k-means of the heading-frame residuals per unit speed (walkers above ``min_speed``);
     head bias = log frequencies, head weights zero. Returns the assignment of the moving windows."""
     g = generator if generator is not None else torch.Generator().manual_seed(0)

@@ -350,7 +350,14 @@ class HumanIntentModel(nn.Module):
             eye_f = torch.eye(horizon, dtype=torch.float64, device=self.level_r.device)
             P = k["Kff"][None] - A @ k["Kfo"].T[None] + self.level_r[:, None, None] * eye_f
             Linv = torch.linalg.solve_triangular(L, eye_o.expand_as(L), upper=False)
-            c = {"L": L, "Linv": Linv, "A": A, "av": av, "P": 0.5 * (P + P.transpose(-1, -2)), "half_logdet": L.diagonal(dim1=-2, dim2=-1).log().sum(-1)}
+            c = {
+                "L": L,
+                "Linv": Linv,
+                "A": A,
+                "av": av,
+                "P": 0.5 * (P + P.transpose(-1, -2)),
+                "half_logdet": L.diagonal(dim1=-2, dim2=-1).log().sum(-1),
+            }
             if use_cache:
                 self._solve_cache = {key: c}
         return c
