@@ -43,7 +43,7 @@ def _robot() -> RobotIntentModel:
 
 def _perturb_after_t0(scen: CrowdReplayScenario, spec, rng: np.random.Generator) -> list:
     """Add noise to every position of the episode's recording after its t0; returns an undo list."""
-    ti, i, _, f0 = scen._windows[spec.ref[0]]
+    ti, i, _, f0 = scen._windows[spec.window]
     tab = scen.tables[ti]
     w = tab.windows
     t0 = float(w.t0[i])

@@ -39,11 +39,19 @@ class RunContext:
 
 @dataclass(frozen=True)
 class EpisodeSpec:
-    """One episode: its deterministic id, the fields written to its records, and private indices."""
+    """One episode: its deterministic id, the fields written to its records, and where it comes from.
+
+    Attributes:
+        key: the episode's id (stable across runs, batching and sharding).
+        info: the fields written to its records.
+        window: index of its window in the scenario's window table (crowd scenarios), or None.
+        seed: its run seed (scenarios with one episode per seed), or None.
+    """
 
     key: str
     info: dict[str, Any]
-    ref: tuple = ()
+    window: int | None = None
+    seed: int | None = None
 
 
 @dataclass

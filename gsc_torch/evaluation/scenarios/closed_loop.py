@@ -195,7 +195,7 @@ class ClosedLoopScenario(CrowdReplayScenario):
             sp.info["crowd"] = self.crowd
         if self.operator_noise == 0:
             return base
-        return [EpisodeSpec(f"{sp.key}|s{s}", dict(sp.info, seed=s), sp.ref + (s,)) for sp in base for s in self.context.seeds]
+        return [EpisodeSpec(f"{sp.key}|s{s}", dict(sp.info, seed=s), window=sp.window, seed=s) for sp in base for s in self.context.seeds]
 
     def build(self, specs: Sequence[EpisodeSpec]) -> EpisodeBatch:
         S = self.steps
@@ -209,7 +209,7 @@ class ClosedLoopScenario(CrowdReplayScenario):
         if self.operator_noise > 0:
             noise = torch.zeros(len(specs), S, 2, dtype=ego.dtype)
             for i, sp in enumerate(specs):
-                g = torch.Generator().manual_seed(episode_seed(sp.key, sp.ref[-1]))
+                g = torch.Generator().manual_seed(episode_seed(sp.key, int(sp.seed)))  # type: ignore[arg-type]  # seed set by episodes()
                 noise[i] = self.operator_noise * torch.randn(S, 2, generator=g, dtype=torch.float64).to(ego.dtype)
             batch.extra["noise"] = noise
         return batch

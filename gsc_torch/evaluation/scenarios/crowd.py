@@ -375,7 +375,7 @@ class CrowdReplayScenario(Scenario):
         for scene in self.scenes:
             for wi in self._by_scene[scene]:
                 key, info = self._key_info(wi)
-                out.append(EpisodeSpec(key, info, (wi,)))
+                out.append(EpisodeSpec(key, info, window=wi))
         return out
 
     # ------------------------------------------------------------------ batches
@@ -389,8 +389,10 @@ class CrowdReplayScenario(Scenario):
         crowd_cols: list[np.ndarray] = []
         crowd_dest: list[np.ndarray] = []
         for b, sp in enumerate(specs):
-            ti, i, a, f0 = self._windows[sp.ref[0]]
+            assert sp.window is not None
+            ti, i, a, f0 = self._windows[sp.window]
             tab = self.tables[ti]
+            assert tab.track_end is not None  # set when the table is built
             w = tab.windows
             ego[b, : self.obs_len] = w.obs[i].numpy()
             ego[b, self.obs_len :] = w.fut[i, :steps].numpy()
@@ -730,14 +732,14 @@ class DegradedTeleopScenario(CrowdReplayScenario):
         for sp in super().episodes():
             for s in self.context.seeds:
                 info = dict(sp.info, seed=s, dropout=self.dropout, delay=self.delay)
-                out.append(EpisodeSpec(f"{sp.key}|s{s}", info, sp.ref + (s,)))
+                out.append(EpisodeSpec(f"{sp.key}|s{s}", info, window=sp.window, seed=s))
         return out
 
     def _observe(self, specs: Sequence[EpisodeSpec], obs: torch.Tensor) -> torch.Tensor:
         B, L = obs.shape[:2]
         keep = torch.ones(B, L, dtype=torch.bool)
         for i, sp in enumerate(specs):
-            g = torch.Generator().manual_seed(episode_seed(sp.key, sp.ref[1]))
+            g = torch.Generator().manual_seed(episode_seed(sp.key, int(sp.seed)))  # type: ignore[arg-type]  # seed set by episodes()
             keep[i] = torch.rand(L, generator=g, dtype=torch.float64) >= self.dropout
         if self.delay:
             keep[:, L - self.delay :] = False

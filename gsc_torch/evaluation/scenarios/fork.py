@@ -84,7 +84,7 @@ class ObstacleForkScenario(Scenario):
         out = []
         for s in seeds:
             key = f"{self.name}|fork|operator|0.00" + ("" if s is None else f"|s{s}")
-            out.append(EpisodeSpec(key, {"scenario": self.name, "scene": "fork", "agent": "operator", "t0": 0.0, "seed": s}, (s,)))
+            out.append(EpisodeSpec(key, {"scenario": self.name, "scene": "fork", "agent": "operator", "t0": 0.0, "seed": s}, seed=s))
         return out
 
     def _mixture(self, weights: Sequence[float], offset: float, sigma: float, dtype: torch.dtype, B: int) -> GaussianMixture:
@@ -100,7 +100,7 @@ class ObstacleForkScenario(Scenario):
         dtype, B = self.context.dtype, len(specs)
         obst = torch.tensor([[0.0, self.distance / 2]], dtype=dtype).expand(B, 1, 2).clone()
         for i, sp in enumerate(specs):
-            (seed,) = sp.ref
+            seed = sp.seed
             if seed is not None:
                 g = torch.Generator().manual_seed(episode_seed(sp.key, seed))
                 obst[i, 0] += self.jitter * torch.randn(2, generator=g, dtype=dtype)
