@@ -734,10 +734,7 @@ def anchors(args: argparse.Namespace) -> None:
         add(cfg, "GSCArbiter() default", secs["default"], B, "coef", secs["default"] / secs["coef"])
         res = find_modes(coef(h, r).joint)
         it2 = res.point_iterations.double()
-        iters_d2 = (
-            f"{cfg}: mean-shift iterations per start: median {it2.median():.0f}, mean {it2.mean():.1f}, "
-            f"max {int(it2.max())}, at the cap ({100}) {(it2 >= 100).double().mean():.2%}"
-        )
+        iters_d2 = _iterations_line(cfg, it2)
 
         # D = 40 (2 blocks of 20x20), 4x4, B = 1024, float32
         B = 1024 if not args.quick else 256
@@ -761,10 +758,7 @@ def anchors(args: argparse.Namespace) -> None:
         add(cfg, "validated construction (both)", secs["construct"], B, "chol", secs["construct"] / secs["chol"])
         res = find_modes(coef(h, r).joint)
         it40 = res.point_iterations.double()
-        iters_d40 = (
-            f"{cfg}: mean-shift iterations per start: median {it40.median():.0f}, mean {it40.mean():.1f}, "
-            f"max {int(it40.max())}, at the cap ({100}) {(it40 >= 100).double().mean():.2%}"
-        )
+        iters_d40 = _iterations_line(cfg, it40)
     headers = ["problem", "what", "µs", "prob/s", "anchor", "÷ anchor"]
     print(render(headers, lines, args.markdown))
     print(iters_d2)
@@ -801,6 +795,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     a.probe = 1024
     a.min_sub = 16 if a.quick else 32
     return a
+
+
+def _iterations_line(cfg: str, it: torch.Tensor, cap: int = 100) -> str:
+    """The mode search's iterations per start, summarised (``it``: float64 counts)."""
+    return (
+        f"{cfg}: mean-shift iterations per start: median {it.median():.0f}, mean {it.mean():.1f}, "
+        f"max {int(it.max())}, at the cap ({cap}) {(it >= cap).double().mean():.2%}"
+    )
 
 
 def main(argv: list[str] | None = None) -> None:

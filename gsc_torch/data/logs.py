@@ -75,18 +75,12 @@ def expand_paths(spec: LogSpec) -> list[Path]:
     return [p]
 
 
-def _scaled(rec: Recording, unit: float, time: float) -> Recording:
-    if unit == 1.0 and time == 1.0:
-        return rec
-    tracks = {a: Track(a, tr.t * time, tr.xy * unit) for a, tr in rec.tracks.items()}
-    return Recording(
-        rec.name,
-        rec.source,
-        tracks,
-        rows=rec.rows,
-        ignored_columns=rec.ignored_columns,
-        meta=dict(rec.meta, unit_scale=unit, time_scale=time),
-    )
+def _as_read(rec: Recording, name: str, unit: float, time: float) -> Recording:
+    """``rec`` named ``name``, its positions times ``unit`` and its times times ``time``."""
+    scaled = unit != 1.0 or time != 1.0
+    tracks = {a: Track(a, tr.t * time, tr.xy * unit) for a, tr in rec.tracks.items()} if scaled else rec.tracks
+    meta = dict(rec.meta, unit_scale=unit, time_scale=time) if scaled else rec.meta
+    return Recording(name, rec.source, tracks, rows=rec.rows, ignored_columns=rec.ignored_columns, meta=meta)
 
 
 def as_log_spec(spec: LogSpec | str | dict[str, Any], where: str = "logs") -> LogSpec:
@@ -123,15 +117,14 @@ def load_logs(specs: list[LogSpec], dt: float, *, max_gap: float | None = None) 
     out = []
     names: set[str] = set()
     for spec in specs:
-        for path in expand_paths(spec):
-            rec = read_log(path, spec.format, **spec.reader)
+        paths = expand_paths(spec)
+        for path in paths:
             stem = path.stem if path.is_file() else path.name
-            name = spec.name if spec.name and len(expand_paths(spec)) == 1 else (f"{spec.name}/{stem}" if spec.name else stem)
+            name = spec.name if spec.name and len(paths) == 1 else (f"{spec.name}/{stem}" if spec.name else stem)
             if name in names:
                 raise ValueError(f"logs: two recordings are named {name!r}; give each spec a distinct name")
             names.add(name)
-            rec = _scaled(rec, float(spec.unit_scale), float(spec.time_scale))
-            rec = Recording(name, rec.source, rec.tracks, rows=rec.rows, ignored_columns=rec.ignored_columns, meta=rec.meta)
+            rec = _as_read(read_log(path, spec.format, **spec.reader), name, float(spec.unit_scale), float(spec.time_scale))
             check_walking_speeds(rec, where=rec.source or str(path))
             if spec.resample:
                 out.append(resample_recording(rec, dt, max_gap=max_gap))

@@ -346,7 +346,6 @@ class TrajectoryDataModule(pl.LightningDataModule):
         specs, train_pat, test_pat = self._specs()
         loaded = load_logs(specs, self.dt, max_gap=self.max_gap)
         recs = {rec.name: rec for rec, _ in loaded}
-        spec_of = self._spec_flags(specs, loaded)  # resampled or not, per recording (a glob gives several)
         time_split = self.source == "logs" and self.split == "time"
         role = {n: "train" for n in recs} if time_split else self._assign(list(recs), train_pat, test_pat)
         # groups in order: training groups in pattern order for the preset, else first appearance
@@ -360,7 +359,8 @@ class TrajectoryDataModule(pl.LightningDataModule):
         train_parts: dict[str, list[TrajectoryWindows]] = {}
         test_parts: dict[str, list[TrajectoryWindows]] = {}
         self.recordings, self.dropped_at_cut = [], 0
-        for (rec, summary), resample in zip(loaded, spec_of):
+        for rec, summary in loaded:
+            resample = "resampled_dt" in rec.meta  # put on the grid by load_logs (resample: true)
             wins = self._windows(rec, resample)
             g = recording_group(rec.name)
             entry = {
@@ -414,14 +414,6 @@ class TrajectoryDataModule(pl.LightningDataModule):
         else:
             self.test = None
             self.val = self._thin(self.train.subset(slice(None, None, 20)), self.max_eval_windows)
-
-    @staticmethod
-    def _spec_flags(specs: list[LogSpec], loaded: list[tuple[Recording, Any]]) -> list[bool]:
-        from ..data.logs import expand_paths
-
-        flags = [s.resample for s in specs for _ in expand_paths(s)]
-        assert len(flags) == len(loaded)
-        return flags
 
     def _time_cut(self, rec: Recording, wins: TrajectoryWindows) -> tuple[TrajectoryWindows, TrajectoryWindows, int]:
         """Windows that end before the cut (train), start after it (test), and how many straddle it."""

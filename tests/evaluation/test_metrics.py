@@ -64,18 +64,7 @@ def test_mean_distance_time_to_goal_and_length_ratio():
     ref[..., 1] = 1.0  # 1 m to the left at every time
     ref[0, 0] = path[0, 0]
     cfg = MetricConfig(goal_radius=0.5)
-    m = path_metrics(
-        path,
-        reference=ref,
-        destination=torch.tensor([[4.0, 0.0]], dtype=D64),
-        dt=0.5,
-        people=None,
-        obstacles=None,
-        obstacle_radii=None,
-        free_path=torch.tensor([True]),
-        human_collision=torch.tensor([False]),
-        config=cfg,
-    )
+    m = path_metrics(path, **_kw(ref, torch.tensor([[4.0, 0.0]], dtype=D64), dt=0.5, config=cfg))
     assert math.isclose(float(m.mean_dist_human), 1.0)
     # the goal radius 0.5 is crossed at x = 3.5, half way between waypoints 3 and 4: t = 3.5 * 0.5 s
     assert math.isclose(float(m.time_to_destination), 1.75)
