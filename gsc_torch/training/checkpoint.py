@@ -79,14 +79,15 @@ class ExportHumanModel(pl.Callback):
         """Score ``model`` on the data module's held-out windows and write ``path.with_suffix('.md')``."""
         from .card import heldout_metrics, model_card
 
+        data = dm.describe()
         test = getattr(dm, "test", None)
         metrics = None
         heldout = "no held-out windows"
         if test is not None and len(test) > 0:
             metrics = heldout_metrics(model, test.obs, test.fut, dm.train.obs, dm.train.fut)
-            heldout = f"the {len(test):,} held-out windows ({', '.join(dm.describe().get('test_scenes', []))})"
+            heldout = f"the {len(test):,} held-out windows ({', '.join(data.get('test_scenes', []))})"
         command = (
             " ".join(["gsc-train", *(shlex.quote(a) for a in sys.argv[1:])]) if Path(sys.argv[0]).name.startswith("gsc-train") else None
         )
-        text = model_card(str(path), dm.describe(), metrics, heldout=heldout, model=model, command=command)
+        text = model_card(str(path), data, metrics, heldout=heldout, model=model, command=command)
         return atomic_write(path.with_suffix(".md"), text)
