@@ -20,6 +20,7 @@ from .datasets import (
     obstacle_map,
     scene_files,
 )
+from .grid import SceneGrid, crowd_window, scene_grid
 from .logs import LogSpec, as_log_spec, expand_paths, load_logs, recording_group
 from .readers import (
     ANNOTATION_DT,
@@ -31,14 +32,13 @@ from .readers import (
     read_rosbag,
     read_trajnetpp,
 )
-from .resample import RecordingWarning, ResampleSummary, check_walking_speeds, resample_recording, warn_short
+from .resample import RecordingWarning, ResampleSummary, check_walking_speeds, resample_recording, resample_track, warn_short
 from .synthetic import synthetic_walks
 from .tracks import LogFormatError, ReadSummary, Recording, Track
 from .windows import (
     TrajectoryWindows,
     WindowStats,
     concat_windows,
-    crowd_window,
     extract_windows,
     neighbours_at,
 )
@@ -82,6 +82,7 @@ __all__ = [
     "RecordingWarning",
     "ResampleSummary",
     "resample_recording",
+    "resample_track",
     "check_walking_speeds",
     "warn_short",
     # synthetic
@@ -93,4 +94,6 @@ __all__ = [
     "concat_windows",
     "neighbours_at",
     "crowd_window",
+    "SceneGrid",
+    "scene_grid",
 ]

@@ -23,7 +23,7 @@ import numpy as np
 
 from .tracks import Recording, Track
 
-__all__ = ["ResampleSummary", "resample_recording", "check_walking_speeds", "RecordingWarning"]
+__all__ = ["ResampleSummary", "resample_recording", "resample_track", "check_walking_speeds", "RecordingWarning"]
 
 
 class RecordingWarning(UserWarning):
@@ -72,31 +72,57 @@ def resample_recording(recording: Recording, dt: float, *, max_gap: float | None
     out: dict[str, Track] = {}
     split = points = empty = 0
     samples = 0
-    eps = 1e-9 * max(1.0, dt)
     for aid, tr in recording.tracks.items():
-        t, xy = np.asarray(tr.t, dtype=np.float64), np.asarray(tr.xy, dtype=np.float64)
-        samples += len(t)
-        breaks = np.flatnonzero(np.diff(t) > gap + eps) + 1 if len(t) > 1 else np.zeros(0, dtype=np.int64)
-        split += len(breaks)
-        for piece, (a, b) in enumerate(zip(np.r_[0, breaks], np.r_[breaks, len(t)]), start=1):
-            ts, ps = t[a:b], xy[a:b]
-            k0, k1 = math.ceil(ts[0] / dt - 1e-9), math.floor(ts[-1] / dt + 1e-9)
-            if k1 < k0:
-                empty += 1
+        samples += len(tr)
+        pieces, breaks = _track_pieces(tr, dt, gap, origin=0.0)
+        split += breaks
+        empty += sum(p is None for p in pieces)
+        for piece, got in enumerate(pieces, start=1):
+            if got is None:
                 continue
-            grid = np.arange(k0, k1 + 1, dtype=np.float64) * dt
-            if len(ts) == 1:
-                g_xy = np.repeat(ps, len(grid), axis=0)
-            else:
-                g_xy = np.stack([np.interp(grid, ts, ps[:, 0]), np.interp(grid, ts, ps[:, 1])], -1)
             name = aid if piece == 1 else f"{aid}#{piece}"
-            out[name] = Track(name, grid, g_xy)
-            points += len(grid)
+            out[name] = Track(name, got[0], got[1])
+            points += len(got[0])
     summary = ResampleSummary(len(recording.tracks), len(out), split, samples, points, empty)
     meta = dict(recording.meta, resampled_dt=dt, max_gap=gap, gaps_split=split, tracks_without_grid_point=empty)
     return Recording(
         recording.name, recording.source, out, rows=recording.rows, ignored_columns=recording.ignored_columns, meta=meta
     ), summary
+
+
+def _track_pieces(track: Track, dt: float, max_gap: float, origin: float | None) -> tuple[list[tuple[np.ndarray, np.ndarray] | None], int]:
+    """``track`` split at gaps longer than ``max_gap`` and each piece interpolated linearly onto
+    the grid ``origin + k · dt`` it spans (``origin=None``: the piece's own first sample):
+    ``([(t (n), xy (n x 2)) or None per piece], gaps split)`` (``None``: no grid point)."""
+    t, xy = np.asarray(track.t, dtype=np.float64), np.asarray(track.xy, dtype=np.float64)
+    eps = 1e-9 * max(1.0, dt)
+    breaks = np.flatnonzero(np.diff(t) > max_gap + eps) + 1 if len(t) > 1 else np.zeros(0, dtype=np.int64)
+    pieces: list[tuple[np.ndarray, np.ndarray] | None] = []
+    for a, b in zip(np.r_[0, breaks], np.r_[breaks, len(t)]):
+        ts, ps = t[a:b], xy[a:b]
+        if origin is None:
+            grid = np.arange(ts[0], ts[-1] + 1e-9, dt)
+        else:
+            k0, k1 = math.ceil((ts[0] - origin) / dt - 1e-9), math.floor((ts[-1] - origin) / dt + 1e-9)
+            if k1 < k0:
+                pieces.append(None)
+                continue
+            grid = np.arange(k0, k1 + 1, dtype=np.float64) * dt + origin
+        if len(ts) == 1:
+            g_xy = np.repeat(ps, len(grid), axis=0)
+        else:
+            g_xy = np.stack([np.interp(grid, ts, ps[:, 0]), np.interp(grid, ts, ps[:, 1])], -1)
+        pieces.append((grid, g_xy))
+    return pieces, len(breaks)
+
+
+def resample_track(track: Track, dt: float) -> np.ndarray:
+    """``track``'s positions ``(n x 2)`` on its own grid ``t_0 + k · dt`` (linear interpolation,
+    every gap bridged): a whole walk at the model's rate, for statistics of where and how people
+    walk (destinations, headings). :func:`resample_recording` puts tracks on one shared grid."""
+    pieces, _ = _track_pieces(track, dt, math.inf, origin=None)
+    assert pieces[0] is not None  # the grid starts at the first sample
+    return pieces[0][1]
 
 
 def check_walking_speeds(recording: Recording, *, max_speed: float = 5.0, where: str | None = None) -> float:

@@ -5,10 +5,9 @@
 samples are used: a window never spans a gap unless ``max_gap`` allows linear interpolation across
 short gaps, and windows lost to gaps are counted in :class:`WindowStats`.
 
-:func:`neighbours_at` and :func:`crowd_window` give the other agents' positions at exact sample
-times, for interaction-aware models and for evaluating against the real crowd. (The crowd replay
-scenarios grid each recording instead, interpolating walkers annotated off the ``dt`` phase; on
-recordings annotated in phase both give the same crowd.)
+:func:`neighbours_at` gives the other agents' positions at one exact sample time; crowds over a
+window of times are views of the recording's grid (:mod:`gsc_torch.data.grid`:
+:func:`~gsc_torch.data.grid.crowd_window`, :class:`~gsc_torch.data.grid.SceneGrid`).
 """
 
 from __future__ import annotations
@@ -28,7 +27,6 @@ __all__ = [
     "extract_windows",
     "concat_windows",
     "neighbours_at",
-    "crowd_window",
 ]
 
 
@@ -374,56 +372,4 @@ def neighbours_at(
             pos.append(p)
             ids.append(a)
     out = torch.as_tensor(np.stack(pos) if pos else np.zeros((0, 2)), dtype=dtype)
-    return (out, ids) if return_ids else out
-
-
-def crowd_window(
-    recording: Recording,
-    agent_id: str | None,
-    t0: float,
-    steps: int,
-    dt: float = 0.4,
-    tol: float = 1e-4,
-    offset: int = 1,
-    return_ids: bool = False,
-    dtype: torch.dtype = torch.float64,
-) -> torch.Tensor | tuple[torch.Tensor, list[str]]:
-    """Other agents' positions over a window of times ``t0 + (offset + k) * dt``, k = 0..steps-1.
-
-    With the default ``offset=1`` and ``steps=horizon`` this is the crowd over the prediction
-    horizon of a window whose last observed point is at ``t0``; ``offset=-(obs_len - 1)`` with
-    ``steps=obs_len + horizon`` covers the whole window.
-
-    Args:
-        recording: source tracks.
-        agent_id: ego agent to leave out.
-        t0: reference time, seconds (for example ``TrajectoryWindows.t0[i]``).
-        steps: number of time points.
-        dt: step between time points, seconds.
-        tol: sample-matching tolerance in seconds; there is no interpolation.
-        offset: index of the first time point relative to ``t0`` in steps.
-        return_ids: also return the agent ids, one per column.
-        dtype: dtype of the result.
-
-    Returns:
-        ``(steps x M x 2)`` positions in metres, NaN where an agent has no sample at that time.
-        The M agents are those with a sample at one or more of the time points, in recording order.
-        With ``return_ids=True``, the pair ``(positions, ids)`` with their ids (a list of str).
-    """
-    if steps < 0:
-        raise ValueError(f"steps must be >= 0, got {steps}")
-    times = float(t0) + (offset + np.arange(steps, dtype=np.float64)) * dt
-    cols: list[np.ndarray] = []
-    ids: list[str] = []
-    if steps:
-        lo_t, hi_t = times.min() - tol, times.max() + tol
-        for a, tr in recording.tracks.items():
-            if a == agent_id or tr.t[0] > hi_t or tr.t[-1] < lo_t:
-                continue
-            p = _positions_at(tr, times, tol)
-            if not np.all(np.isnan(p[:, 0])):
-                cols.append(p)
-                ids.append(a)
-    arr = np.stack(cols, axis=1) if cols else np.zeros((steps, 0, 2))
-    out = torch.as_tensor(arr, dtype=dtype)
     return (out, ids) if return_ids else out

@@ -35,7 +35,7 @@ import torch
 from lightning.fabric.utilities.data import AttributeDict
 from lightning.pytorch.utilities.rank_zero import rank_zero_info
 
-from ..data import crowd_window, extract_windows
+from ..data import crowd_window, extract_windows, scene_grid
 from ..geometry import point_at_arc_length
 from ..models import RobotIntentModel
 from ..models.robot_checkpoint import save_robot_checkpoint
@@ -79,6 +79,7 @@ def recorded_problems(
     for si, recs in enumerate(recordings.values()):
         rows: list[tuple[int, int]] = []
         wins = [extract_windows(r, obs_len, horizon, dt) for r in recs]
+        grids: dict[int, Any] = {}  # each recording gridded once, when a problem first needs it
         for ri, w in enumerate(wins):
             last = w.obs[:, -1].to(torch.float64)
             prev = w.obs[:, -1 - speed_window].to(torch.float64)
@@ -90,7 +91,9 @@ def recorded_problems(
             ri, i = rows[j]
             w, rec = wins[ri], recs[ri]
             obs, fut = w.obs[i].to(torch.float64), w.fut[i].to(torch.float64)
-            crowd = crowd_window(rec, w.agent_ids[i], float(w.t0[i]), horizon, dt)
+            if ri not in grids:
+                grids[ri] = scene_grid(rec, dt)
+            crowd = crowd_window(grids[ri], w.agent_ids[i], float(w.t0[i]), horizon, dt)
             assert isinstance(crowd, torch.Tensor)
             crowd = crowd.to(torch.float64)  # T M 2
             d = (crowd - fut[:, None]).norm(dim=-1).nan_to_num(float("inf")).amin(0)  # M

@@ -135,19 +135,18 @@ def test_small_real_crowd_replay_config_end_to_end(tmp_path, capsys):
     assert (run / "plots" / "scene_crowd_replay_0.png").is_file() and (run / "summary.md").is_file()
 
 
-def test_scene_table_interpolates_people_annotated_off_phase():
+def test_scene_grid_interpolates_people_annotated_off_phase():
     """ETH-style annotation: one walker on the 0.4 s grid, another shifted by 0.2 s, a third with a gap."""
     import numpy as np
 
-    from gsc_torch.data import Recording, Track
-    from gsc_torch.evaluation.scenarios.crowd import _scene_table
+    from gsc_torch.data import Recording, Track, scene_grid
 
     t = np.arange(10) * 0.4
     a = Track("a", t, np.stack([t, np.zeros(10)], 1))
     b = Track("b", t + 0.2, np.stack([t + 0.2, np.ones(10)], 1))  # x = time
     tc = np.array([0.0, 0.4, 2.0, 2.4])  # a 1.6 s gap: not bridged
     c = Track("c", tc, np.stack([tc, 2 * np.ones(4)], 1))
-    tab = _scene_table(Recording("r", "r.txt", {"a": a, "b": b, "c": c}), "r", 0.4, None)
+    tab = scene_grid(Recording("r", "r.txt", {"a": a, "b": b, "c": c}), 0.4)
     assert tab.sub == 2
     grid = tab.t_first + np.arange(tab.pos.shape[0]) * 0.2
     ok_b = np.isfinite(tab.pos[:, 1, 0])

@@ -43,15 +43,16 @@ def _robot() -> RobotIntentModel:
 
 def _perturb_after_t0(scen: CrowdReplayScenario, spec, rng: np.random.Generator) -> list:
     """Add noise to every position of the episode's recording after its t0; returns an undo list."""
-    ti, i, _, f0 = scen._windows[spec.window]
+    ti, i, _ = scen._windows[spec.window]
     tab = scen.tables[ti]
-    w = tab.windows
+    grid, w = tab.grid, tab.windows
     t0 = float(w.t0[i])
-    undo = [(tab, "pos", tab.pos), (tab, "track_end", tab.track_end), (w, "obs", w.obs), (w, "fut", w.fut)]
-    pos = tab.pos.copy()
+    f0 = int(grid.index(t0))
+    undo = [(grid, "pos", grid.pos), (grid, "track_end", grid.track_end), (w, "obs", w.obs), (w, "fut", w.fut)]
+    pos = grid.pos.copy()
     pos[f0 + 1 :] += rng.normal(0.0, 1.0, pos[f0 + 1 :].shape)
-    tab.pos = pos
-    tab.track_end = tab.track_end + rng.normal(0.0, 1.0, tab.track_end.shape)
+    grid.pos = pos
+    grid.track_end = grid.track_end + rng.normal(0.0, 1.0, grid.track_end.shape)
     L, dt = scen.obs_len, scen.dt
     t_obs = w.t0[:, None] - (L - 1 - torch.arange(L, dtype=torch.float64)) * dt
     t_fut = w.t0[:, None] + (torch.arange(w.fut.shape[1], dtype=torch.float64) + 1) * dt
@@ -138,18 +139,17 @@ def test_beliefs_and_commands_are_blind_to_the_future_real_zara1():
 def test_destinations_are_learned_only_from_tracks_that_ended_before_the_evaluation_period(plaza):
     scen = CrowdReplayScenario(["zara1"], ConstantTurnHumanModel(), _robot(), stride=6, max_episodes_per_scene=4)
     scen.setup(RunContext(data_root=str(plaza)))
-    tab = scen.tables[0]
-    t_split = tab.t_first + scen.destination_split * (tab.t_first + (tab.pos.shape[0] - 1) * scen.dt / tab.sub - tab.t_first)
+    grid = scen.tables[0].grid
+    t_split = grid.t_first + scen.destination_split * (grid.pos.shape[0] - 1) * grid.step
     first_t0 = min(sp.info["t0"] for sp in CrowdReplayScenario.episodes(scen)) - (scen.obs_len - 1) * scen.dt
     assert first_t0 >= t_split - 1e-6  # no episode starts in the training split
     # rewriting every position after the split leaves the learned destinations unchanged
-    from gsc_torch.data import load_scene
+    from gsc_torch.data import load_scene, resample_track
 
     rec = load_scene("zara1", plaza)[0]
     from gsc_torch.evaluation.beliefs import learn_destinations
-    from gsc_torch.evaluation.scenarios.crowd import _resampled
 
-    train = [_resampled(tr, 0.4) for tr in rec.tracks.values() if float(tr.t[-1]) < t_split]
+    train = [resample_track(tr, 0.4) for tr in rec.tracks.values() if float(tr.t[-1]) < t_split]
     centres, _ = learn_destinations(train, num_destinations=scen.num_destinations)
     assert torch.equal(centres, scen.destinations["zara1"].centres)
 

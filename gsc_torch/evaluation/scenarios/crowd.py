@@ -26,7 +26,9 @@ import torch
 from torch import nn
 
 from ... import GaussianMixture, flatten_trajectory, unflatten_trajectory
+from ...data.grid import SceneGrid, scene_grid
 from ...data.logs import LogSpec, as_log_spec
+from ...data.resample import resample_track
 from ...geometry import point_segment_distance, polyline_length
 from ..beliefs import (
     DestinationPrior,
@@ -47,62 +49,12 @@ ORACLE_GOALS = ("recorded_future",)  # told the operator's future position: abla
 
 @dataclass
 class _SceneTable:
-    """One recording on a dense time grid of step ``dt / sub``: ``pos (F x A x 2)``, NaN = absent.
+    """One recording of a scene: its grid (:func:`gsc_torch.data.scene_grid`, walkers annotated off
+    the ``dt`` phase interpolated) and its windows."""
 
-    ``sub > 1`` when pedestrians are annotated at different phases of the ``dt`` grid (the
-    original ETH annotation: frames step by 6 but tracks start on any frame). Between two
-    consecutive samples of a track no more than ``1.5 dt`` apart, positions are interpolated
-    linearly onto the grid; longer gaps stay NaN. Samples on the grid are exact.
-    ``track_end (A x 2)``: each agent's last recorded position (their destination).
-
-    Not a view of :func:`gsc_torch.data.crowd_window`, nor it of this: that one returns exact
-    samples only, at any times (no grid needed), so off-phase walkers are absent there and
-    interpolated here. On a recording annotated in phase the two agree (a test checks it).
-    """
-
-    name: str
     scene: str
-    agents: list[str]
-    t_first: float
-    sub: int
-    pos: np.ndarray
+    grid: SceneGrid
     windows: Any  # the recording's TrajectoryWindows
-    track_end: np.ndarray | None = None
-
-
-def _phase_divisor(rec: Any, dt: float, t_first: float, max_sub: int = 12) -> int:
-    ph = np.concatenate([((tr.t - t_first) / dt) % 1.0 for tr in rec.tracks.values()])
-    for m in range(1, max_sub + 1):
-        x = ph * m
-        if np.all(np.abs(x - np.rint(x)) <= 1e-3 * m):
-            return m
-    raise ValueError(f"recording {rec.name}: annotation times are not on a grid of dt / k for k <= {max_sub}")
-
-
-def _scene_table(rec: Any, scene: str, dt: float, windows: Any) -> _SceneTable:
-    agents = list(rec.tracks)
-    t_first = min(float(tr.t[0]) for tr in rec.tracks.values())
-    t_last = max(float(tr.t[-1]) for tr in rec.tracks.values())
-    sub = _phase_divisor(rec, dt, t_first)
-    q = dt / sub
-    F = int(round((t_last - t_first) / q)) + 1
-    pos = np.full((F, len(agents), 2), np.nan, dtype=np.float64)
-    for a, tr in enumerate(rec.tracks.values()):
-        fi = np.rint((tr.t - t_first) / q).astype(np.int64)
-        if len(fi) == 1:
-            pos[fi[0], a] = tr.xy[0]
-            continue
-        g = np.arange(fi[0], fi[-1] + 1)
-        seg = np.searchsorted(fi, g, side="right") - 1  # the sample at or before each grid point
-        seg = np.clip(seg, 0, len(fi) - 2)
-        ok = (fi[seg + 1] - fi[seg]) * q <= 1.5 * dt + 1e-9
-        ok |= np.isin(g, fi)
-        xs = np.interp(g, fi, tr.xy[:, 0])
-        ys = np.interp(g, fi, tr.xy[:, 1])
-        pos[g[ok], a, 0] = xs[ok]
-        pos[g[ok], a, 1] = ys[ok]
-    ends = np.stack([np.asarray(tr.xy[-1], dtype=np.float64) for tr in rec.tracks.values()]) if agents else np.zeros((0, 2))
-    return _SceneTable(rec.name, scene, agents, t_first, sub, pos, windows, ends)
 
 
 class CrowdReplayScenario(Scenario):
@@ -281,7 +233,7 @@ class CrowdReplayScenario(Scenario):
                 where = f"data_root={context.data_root!r}" if context.data_root else "data_root: null (GSC_DATA_ROOT)"
                 raise FileNotFoundError(f"{where}: {e}") from None
         self.tables: list[_SceneTable] = []
-        self._windows: list[tuple[int, int, int, int]] = []  # (table, window, agent column, grid index of t0)
+        self._windows: list[tuple[int, int, int]] = []  # (table, window, agent column)
         self._by_scene: dict[str, list[int]] = {}
         self.destinations: dict[str, DestinationPrior] = {}
         L = self.obs_len + self.horizon + self._extra_future
@@ -302,24 +254,23 @@ class CrowdReplayScenario(Scenario):
             train_tracks: list[np.ndarray] = []
             for rec in recordings:
                 w = extract_windows(rec, self.obs_len, self.horizon + self._extra_future, self.dt, stride=self.stride, dtype=torch.float64)
-                tab = _scene_table(rec, scene, self.dt, w)
+                tab = _SceneTable(scene, scene_grid(rec, self.dt), w)
                 ti = len(self.tables)
                 self.tables.append(tab)
                 t_first = min(float(tr.t[0]) for tr in rec.tracks.values())
                 t_last = max(float(tr.t[-1]) for tr in rec.tracks.values())
                 t_split = t_first + self.destination_split * (t_last - t_first)
                 # the training split: tracks that ended before the evaluation period begins
-                train_tracks += [_resampled(tr, self.dt) for tr in rec.tracks.values() if float(tr.t[-1]) < t_split]
+                train_tracks += [resample_track(tr, self.dt) for tr in rec.tracks.values() if float(tr.t[-1]) < t_split]
                 if len(w) == 0:
                     continue
                 full = torch.cat([w.obs, w.fut], 1)
                 speed = polyline_length(full) / ((L - 1) * self.dt)
                 first_obs = w.t0.numpy() - (self.obs_len - 1) * self.dt
-                col = {a: j for j, a in enumerate(tab.agents)}
-                f0 = np.rint((w.t0.numpy() - tab.t_first) / (self.dt / tab.sub)).astype(np.int64)
+                col = {a: j for j, a in enumerate(tab.grid.agents)}
                 eligible = (speed >= self.min_speed).numpy() & (first_obs >= t_split - 1e-9)
                 for i in np.nonzero(eligible)[0].tolist():
-                    self._windows.append((ti, i, col[w.agent_ids[i]], int(f0[i])))
+                    self._windows.append((ti, i, col[w.agent_ids[i]]))
             n = len(self._windows) - start
             keep = list(range(start, start + n))
             if self.max_episodes_per_scene is not None and n > self.max_episodes_per_scene:
@@ -354,10 +305,10 @@ class CrowdReplayScenario(Scenario):
         return files
 
     def _key_info(self, wi: int) -> tuple[str, dict[str, Any]]:
-        ti, i, a, _ = self._windows[wi]
+        ti, i, a = self._windows[wi]
         tab = self.tables[ti]
-        agent, t0 = tab.agents[a], float(tab.windows.t0[i])
-        scene_file = tab.name  # e.g. "univ/students003"
+        agent, t0 = tab.grid.agents[a], float(tab.windows.t0[i])
+        scene_file = tab.grid.name  # e.g. "univ/students003"
         return f"{self.name}|{scene_file}|{agent}|{t0:.2f}", {
             "scenario": self.name,
             "scene": tab.scene,
@@ -390,21 +341,17 @@ class CrowdReplayScenario(Scenario):
         crowd_dest: list[np.ndarray] = []
         for b, sp in enumerate(specs):
             assert sp.window is not None
-            ti, i, a, f0 = self._windows[sp.window]
+            ti, i, a = self._windows[sp.window]
             tab = self.tables[ti]
-            assert tab.track_end is not None  # set when the table is built
-            w = tab.windows
+            grid, w = tab.grid, tab.windows
             ego[b, : self.obs_len] = w.obs[i].numpy()
             ego[b, self.obs_len :] = w.fut[i, :steps].numpy()
-            dest[b] = tab.track_end[a]
-            idx = f0 + tab.sub * np.arange(-1, steps + 1)  # t0 - dt, t0, ..., t0 + steps dt
-            inside = (idx >= 0) & (idx < tab.pos.shape[0])
-            win = np.full((steps + 2, tab.pos.shape[1], 2), np.nan)
-            win[inside] = tab.pos[idx[inside]]
-            win = np.delete(win, a, axis=1)
-            present = np.isfinite(win[1:, :, 0]).any(0)  # anyone recorded from t0 on (for the metrics)
+            dest[b] = grid.track_end[a]
+            # t0 - dt, t0, ..., t0 + steps dt; every other agent, then those recorded from t0 on
+            win, _ = grid.window(float(w.t0[i]), steps + 2, offset=-1, exclude=a, drop_absent=False)
+            present = np.isfinite(win[1:, :, 0]).any(0)
             crowd_cols.append(win[:, present])
-            crowd_dest.append(np.delete(tab.track_end, a, axis=0)[present])
+            crowd_dest.append(np.delete(grid.track_end, a, axis=0)[present])
         M = max((c.shape[1] for c in crowd_cols), default=0)
         people = np.full((B, steps + 2, M, 2), np.nan)
         people_dest = np.full((B, M, 2), np.nan)
@@ -692,15 +639,6 @@ def _points(value: Any, where: str, width: int) -> np.ndarray:
         shape = "[x, y, r]" if width == 3 else "[x, y]"
         raise ValueError(f"{where}: expected a non-empty list of finite {shape} in metres, got {value!r}")
     return a
-
-
-def _resampled(tr: Any, dt: float) -> np.ndarray:
-    """A track's positions ``(n x 2)`` on its own ``dt`` grid (linear interpolation; gaps bridged)."""
-    t = np.asarray(tr.t, dtype=np.float64)
-    if len(t) < 2:
-        return np.asarray(tr.xy, dtype=np.float64)
-    g = np.arange(t[0], t[-1] + 1e-9, dt)
-    return np.stack([np.interp(g, t, tr.xy[:, 0]), np.interp(g, t, tr.xy[:, 1])], -1)
 
 
 class DegradedTeleopScenario(CrowdReplayScenario):
