@@ -15,7 +15,7 @@ import torch.utils._pytree as pytree
 from torch import nn
 
 from .errors import IncompatibleMixturesError
-from .linalg import exp_shifted, logsumexp
+from .linalg import _is_tracing, exp_shifted, logsumexp
 from .mixture import GaussianMixture
 from .modes import _cols_params, _cols_search, _mode_search
 from .product import Coefficient, _align, _blend, _blend_entries, _cols, _pairwise, _pairwise_cols, _take_cols
@@ -240,7 +240,8 @@ class GSCArbiter(Arbiter):
         top, idx = torch.topk(log_coef, k, dim=-1)
         used = torch.arange(k, device=idx.device) < n_keep.unsqueeze(-1)
         top = top.masked_fill(~used, float("-inf"))
-        ih, ir = idx // Kr, idx % Kr
+        ih = idx // Kr
+        ir = idx - ih * Kr  # idx % Kr (non-negative): one integer division, not two
         shift, cov, mu_r = _blend(pw, idx, ih, ir)  # only the kept pairs pay for their solves and covariances
         pairs = torch.stack([ih, ir], dim=-1).masked_fill(~used.unsqueeze(-1), -1)
 
@@ -265,12 +266,14 @@ class GSCArbiter(Arbiter):
             # the mode search runs relative to the top pair's robot mean: exact in float32 anywhere
             origin = mu_r[..., :1, :, :]
             local = GaussianMixture._raw(top, ((mu_r - origin) + shift).flatten(-2), cov, None)
-            modes, log_prob, _, _ = _mode_search(local, None, max_iter=self.max_iter, tol=self.tol)
+            # only the kept starts of problems that do not stop: the others' results are discarded
+            run = used & ~stop.unsqueeze(-1)
+            modes, log_prob, _, _ = _mode_search(local, None, max_iter=self.max_iter, tol=self.tol, run=run)
             best = log_prob.masked_fill(~used, float("-inf")).argmax(-1)
             command = modes.gather(-2, best[..., None, None].expand(*best.shape, 1, D)).squeeze(-2)
             command = command + origin.flatten(-3)
             joint = GaussianMixture._raw(top, loc, cov, local._tril)
-        command = torch.where(stop.unsqueeze(-1), resolve_hold(hold, command, human, robot), command)
+        command = _hold_where(stop.unsqueeze(-1), hold, command, human, robot)
         return ArbitrationResult(command, joint, stop, pruned, pairs, log_evidence, agreement)
 
     def _kept(self, Kh: int, Kr: int, active_h: torch.Tensor, active_r: torch.Tensor) -> tuple[int, torch.Tensor]:
@@ -299,7 +302,8 @@ class GSCArbiter(Arbiter):
         top, idx = torch.topk(log_coef, k, dim=0)  # k P
         used = torch.arange(k, device=idx.device).unsqueeze(-1) < n_keep
         top = top.masked_fill(~used, float("-inf"))
-        ih, ir = idx // Kr, idx % Kr
+        ih = idx // Kr
+        ir = idx - ih * Kr  # idx % Kr (non-negative)
 
         # the kept pairs only: their entries gathered, factor and blend recomputed entrywise
         hk, rk = _take_cols(hf, ih), _take_cols(rf, ir)
@@ -326,13 +330,14 @@ class GSCArbiter(Arbiter):
             rep = lambda t: t.repeat(*([1] * (t.dim() - 1)), S)  # noqa: E731
             params = _cols_params(rep(lw), rep(m[0]), rep(m[1]), rep(cov[0]), rep(cov[1]), rep(cov[2]))
             x1, x2 = (t.transpose(0, 1).reshape(C, S * P) for t in m.unbind(0))  # column s P + p: start s of p
-            x1, x2, log_prob, _ = _cols_search(x1, x2, params, max_iter=self.max_iter, tol=_tol(self.tol, top.dtype))
+            run = (used & ~stop).reshape(S * P)  # the kept starts of problems that do not stop
+            x1, x2, log_prob, _ = _cols_search(x1, x2, params, max_iter=self.max_iter, tol=_tol(self.tol, top.dtype), run=run)
             log_prob = log_prob.reshape(S, P).masked_fill(~used, float("-inf"))
             best = _argmax0(log_prob)  # P
             pick = lambda t: t.reshape(C, S, P).gather(1, best.expand(C, 1, P)).squeeze(1)  # noqa: E731
             command = torch.stack([pick(x1), pick(x2)]) + origin[:, 0]  # 2 C P
         command = command.permute(2, 1, 0).reshape(*batch, 2 * C)
-        command = torch.where(stop.reshape(*batch, 1), resolve_hold(hold, command, human, robot), command)
+        command = _hold_where(stop.reshape(*batch, 1), hold, command, human, robot)
         joint = GaussianMixture._raw(
             top.t().reshape(*batch, k),
             loc.permute(3, 1, 2, 0).reshape(*batch, k, 2 * C),
@@ -354,6 +359,16 @@ class GSCArbiter(Arbiter):
 # Batches from this size take the batch-last 2 x 2 path; smaller ones (latency-bound: fewer ATen
 # calls matter more than vectorisation) the general path, whose 2 x 2 blocks are closed forms too.
 _COLS_MIN_BATCH = 64
+
+
+def _hold_where(
+    stop: torch.Tensor, hold: torch.Tensor | None, command: torch.Tensor, human: GaussianMixture, robot: GaussianMixture
+) -> torch.Tensor:
+    """``command`` with the hold value (:func:`resolve_hold`) where ``stop``; eagerly, the default
+    hold (the beliefs' first waypoints) is computed only when some problem stops."""
+    if hold is None and not _is_tracing() and not bool(stop.any()):
+        return command
+    return torch.where(stop, resolve_hold(hold, command, human, robot), command)
 
 
 def _tol(tol: float | None, dtype: torch.dtype) -> float:

@@ -220,11 +220,15 @@ def _mode_search(
     max_iter: int,
     tol: float | None,
     masked: bool | None = None,
+    run: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, int, torch.Tensor]:
     """:func:`find_modes` in the mixture's own frame (the caller has translated it).
 
     ``masked``: run every point for every iteration with a convergence mask (the traced path;
     default under tracing, or eagerly for small problems) instead of the active set.
+    ``run (... x S)`` bool: only these starts are searched (eagerly; the others stay where they
+    start, with zero iterations): the caller discards their results. Every searched point's
+    iterates are the same as without ``run``.
     """
     if tol is None:
         tol = 1e-9 if mixture.dtype == torch.float64 else 1e-5
@@ -251,9 +255,9 @@ def _mode_search(
         x, counts = _masked_while(x, p, max_iter, tol)
         it = max_iter
     elif masked:
-        x, counts, it = _masked_loop(x, p, max_iter, tol)
+        x, counts, it = _masked_loop(x, p, max_iter, tol, run)
     else:
-        x, counts, it = _active_set(x, p, max_iter, tol)
+        x, counts, it = _active_set(x, p, max_iter, tol, run)
     return x.reshape(*batch, S, D), _log_prob(x, p), it, counts
 
 
@@ -277,11 +281,15 @@ def _masked_iteration(
     return torch.where(active[..., None, None], x + step, x), active & moved, counts + active, beta
 
 
-def _masked_loop(x: torch.Tensor, p: _Params, max_iter: int, tol: float) -> tuple[torch.Tensor, torch.Tensor, int]:
-    active = torch.ones(x.shape[:-2], dtype=torch.bool, device=x.device)
+def _masked_loop(
+    x: torch.Tensor, p: _Params, max_iter: int, tol: float, run: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor, int]:
+    active = torch.ones(x.shape[:-2], dtype=torch.bool, device=x.device) if run is None else run.clone()
     counts = torch.zeros(x.shape[:-2], dtype=torch.int64, device=x.device)
     beta = torch.ones((*x.shape[:-2], 1, 1), dtype=x.dtype, device=x.device)
     it = 0
+    if run is not None and not bool(active.any()):
+        return x, counts, it
     for it in range(1, max_iter + 1):
         x, active, counts, beta = _masked_iteration(x, p, active, counts, beta, tol, it > _NEWTON_AFTER)
         if not bool(active.any()):
@@ -327,7 +335,9 @@ def _stretch(x: torch.Tensor, step: torch.Tensor, p: _Params, beta: torch.Tensor
     return torch.where(climbs, cand, step), beta
 
 
-def _active_set(x: torch.Tensor, p: _Params, max_iter: int, tol: float) -> tuple[torch.Tensor, torch.Tensor, int]:
+def _active_set(
+    x: torch.Tensor, p: _Params, max_iter: int, tol: float, run: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor, int]:
     # A shrinking working set: points that stopped moving are frozen by a mask, and the working set
     # is compacted (gathered) only when at most half of it still moves, so the gathers cost O(log)
     # of the iterations. Each point's iterates are independent of what else is batched.
@@ -336,13 +346,16 @@ def _active_set(x: torch.Tensor, p: _Params, max_iter: int, tol: float) -> tuple
     flat = x.reshape(P * S, 1, C, n)
     owner = torch.arange(P, device=x.device).repeat_interleave(S)
     work = torch.arange(P * S, device=x.device)  # flat indices of the working set
+    if run is not None and not bool(run.all()):  # only the starts the caller reads
+        work = run.reshape(P * S).nonzero().squeeze(-1)
+        owner = owner[work]
     pw = _map(lambda t: t.reshape(P, *t.shape[len(batch) :])[owner], p)
-    xw = flat
-    active = torch.ones(P * S, dtype=torch.bool, device=x.device)
+    xw = flat if work.numel() == P * S else flat[work]
+    active = torch.ones(work.numel(), dtype=torch.bool, device=x.device)
     counts = torch.zeros(P * S, dtype=torch.int64, device=x.device)
-    beta = torch.ones(P * S, 1, 1, 1, dtype=x.dtype, device=x.device)
+    beta = torch.ones(work.numel(), 1, 1, 1, dtype=x.dtype, device=x.device)
     it = 0
-    for it in range(1, max_iter + 1):
+    for it in range(1, max_iter + 1 if work.numel() else 1):
         # the slow points (past _NEWTON_AFTER iterations): stretched while that climbs (_stretch)
         step, plain, beta = _advance(xw, pw, beta, it > _NEWTON_AFTER)
         new = xw + step
@@ -467,7 +480,14 @@ def _cols_advance(x1: torch.Tensor, x2: torch.Tensor, p: _Cols, beta: torch.Tens
 
 
 def _cols_search(
-    x1: torch.Tensor, x2: torch.Tensor, p: _Cols, *, max_iter: int, tol: float, masked: bool | None = None
+    x1: torch.Tensor,
+    x2: torch.Tensor,
+    p: _Cols,
+    *,
+    max_iter: int,
+    tol: float,
+    masked: bool | None = None,
+    run: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Mean-shift of the points ``x1, x2 (C x N)`` (each column its own mixture, ``p``): the
     modes reached, the log density there ``(N)`` and the iterations of each point ``(N)``.
@@ -476,12 +496,15 @@ def _cols_search(
     iterations take the safeguarded Newton steps of :func:`_cols_newton_step` (one block). Every
     point's iterates are the same whether it runs alone, masked or in an active set, eagerly or
     traced (there the first iterations are unrolled, the rest is a ``while_loop``).
+    ``run (N)`` bool (eagerly): search only these points (see :func:`_mode_search`).
     """
     N = x1.shape[-1]
     traced = _is_tracing()
     if masked is None:
         masked = traced or N <= 8
-    active = torch.ones(N, dtype=torch.bool, device=x1.device)
+    if traced:
+        run = None
+    active = torch.ones(N, dtype=torch.bool, device=x1.device) if run is None or not masked else run.clone()
     counts = torch.zeros(N, dtype=torch.int64, device=x1.device)
     beta = torch.ones(N, dtype=x1.dtype, device=x1.device)
 
@@ -510,7 +533,7 @@ def _cols_search(
 
                 state = tuple(while_loop(cond, body, state))
             _, x1, x2, _, counts, _ = state
-        else:
+        elif run is None or bool(active.any()):
             for it in range(1, max_iter + 1):
                 x1, x2, active, counts, beta = masked_iteration(x1, x2, active, counts, beta, it > early)
                 if not bool(active.any()):
@@ -520,7 +543,12 @@ def _cols_search(
     out1, out2 = x1, x2
     work = torch.arange(N, device=x1.device)
     pw, w1, w2 = p, x1, x2
-    for it in range(1, max_iter + 1):
+    if run is not None and not bool(run.all()):  # only the points the caller reads
+        work = run.nonzero().squeeze(-1)
+        w1, w2, beta = x1[:, work], x2[:, work], beta[work]
+        pw = _Cols(*(t[..., work] for t in p))
+        active = active[work]
+    for it in range(1, max_iter + 1 if work.numel() else 1):
         s1, s2, beta, m1, m2 = _cols_advance(w1, w2, pw, beta, it > _NEWTON_AFTER)
         counts = counts.index_add(0, work, active.long())
         moved = _cols_moving(w1 + m1, w2 + m2, m1, m2, tol)  # the stopping rule of mean-shift
