@@ -141,9 +141,7 @@ class GaussianMixture:
                     f"all mixture weights are zero (every logit is -inf) at {describe(first_index(padded.all(-1), nb))}"
                 )
             if bool(padded.any()):
-                loc = torch.where(padded[..., None], torch.zeros_like(loc), loc)
-                eye = torch.eye(cov.shape[-1], dtype=cov.dtype, device=cov.device)
-                cov = torch.where(padded[..., None, None, None], eye, cov)
+                loc, cov = self._fill_padding(padded, loc, cov)
             check_finite("loc", loc, nb)
             check_finite(cov_name, cov, nb)
             if is_tril:
@@ -160,6 +158,8 @@ class GaussianMixture:
                 bad = asym > tol * scale
                 if bool(bad.any()):
                     raise NotPSDError(f"{cov_name} is not symmetric at {describe(first_index(bad, nb))}")
+        else:  # the same placeholders, without a data-dependent branch: results never depend on the flag
+            loc, cov = self._fill_padding(torch.isneginf(logits), loc, cov)
         self._logits = logits
         self._loc = loc
         self._batch_ndim = nb
@@ -169,6 +169,12 @@ class GaussianMixture:
         else:
             self._cov = cov
             self._tril = psd_safe_cholesky(cov, name=cov_name, batch_ndim=nb) if validate_args else None
+
+    @staticmethod
+    def _fill_padding(padded: torch.Tensor, loc: torch.Tensor, cov: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Padded components (``-inf`` logits) get mean 0 and identity blocks, whatever they held."""
+        eye = torch.eye(cov.shape[-1], dtype=cov.dtype, device=cov.device)
+        return torch.where(padded[..., None], torch.zeros_like(loc), loc), torch.where(padded[..., None, None, None], eye, cov)
 
     @staticmethod
     def _check_shapes(logits: torch.Tensor, loc: torch.Tensor, cov: torch.Tensor, cov_name: str) -> None:

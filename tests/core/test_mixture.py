@@ -72,13 +72,15 @@ def test_from_trajectories_shared_time_covariance():
     assert torch.equal(gm.block_covariance[..., 1, :, :], cov)
 
 
-def test_padding_is_ignored():
-    """A -inf component changes nothing, whatever garbage it holds (NaN included)."""
+@pytest.mark.parametrize("validate_args", [True, False])
+def test_padding_is_ignored(validate_args):
+    """A -inf component changes nothing, whatever garbage it holds (NaN included), validated or not."""
     gm = random_mixture((3,), K=2, D=2)
     loc = torch.cat([gm.loc, torch.full((3, 1, 2), float("nan"), dtype=torch.float64)], -2)
     cov = torch.cat([gm.covariance_matrix, torch.zeros(3, 1, 2, 2, dtype=torch.float64)], -3)
     logits = torch.cat([gm.logits, torch.full((3, 1), float("-inf"), dtype=torch.float64)], -1)
-    padded = GaussianMixture(logits, loc, covariance_matrix=cov)
+    padded = GaussianMixture(logits, loc, covariance_matrix=cov, validate_args=validate_args)
+    assert torch.isfinite(padded.loc).all() and torch.isfinite(padded.covariance_matrix).all()
     x = torch.randn(6, 3, 2, dtype=torch.float64)
     assert_close(padded.log_prob(x), gm.log_prob(x), "padded log_prob")
     assert padded.num_active.tolist() == [2, 2, 2]
