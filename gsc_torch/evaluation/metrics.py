@@ -51,12 +51,13 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass
-from typing import Literal, Sequence
+from typing import Literal, Protocol, Sequence
 
 import torch
 
-from .. import GaussianMixture, chi2_survival, delta_product_terms, unflatten_trajectory
+from .. import GaussianMixture, chi2_survival, unflatten_trajectory
 from ..geometry import arc_length, closest_approach, point_segment_distance, polyline_length
+from ..product import _pairwise
 
 __all__ = [
     "MetricConfig",
@@ -68,6 +69,7 @@ __all__ = [
     "time_to_goal",
     "path_length",
     "coefficient_ratio",
+    "pair_terms",
     "intention_ambiguity",
     "wilson_interval",
     "mean_interval",
@@ -362,7 +364,27 @@ def _best_assignment(score: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
     return match.transpose(1, 2) if transpose else match
 
 
-def coefficient_ratio(human: GaussianMixture, robot: GaussianMixture, rule: CoefficientRule = "paper") -> torch.Tensor:
+class PairTerms(Protocol):
+    """What the pair metrics read of the δ-product: ``(... x K_h x K_r)`` log product constants
+    and Mahalanobis distances (:class:`gsc_torch.DeltaProductTerms` has them too)."""
+
+    @property
+    def log_normalized(self) -> torch.Tensor: ...
+
+    @property
+    def mahalanobis(self) -> torch.Tensor: ...
+
+
+def pair_terms(human: GaussianMixture, robot: GaussianMixture) -> PairTerms:
+    """The δ-product's pairwise terms of two beliefs (the "normalized" rule), once for every pair
+    metric of a batch: the values of :func:`gsc_torch.delta_product_terms`, without the blended
+    means and covariances (which no metric reads)."""
+    return _pairwise(human, robot, "normalized")
+
+
+def coefficient_ratio(
+    human: GaussianMixture, robot: GaussianMixture, rule: CoefficientRule = "paper", terms: PairTerms | None = None
+) -> torch.Tensor:
     r"""Table I's :math:`\mu(Z_{i\neq j}/Z_{i=j})` generalised to any mode sets, ``(B)``.
 
     The "agreeable" pairs ``i = j`` of the paper's 2 x 2 example become the pairs of the optimal
@@ -378,8 +400,10 @@ def coefficient_ratio(human: GaussianMixture, robot: GaussianMixture, rule: Coef
     Args:
         rule: ``"paper"``: :math:`c_{ij} = Z_{ij}^{-1} w^h_i w^R_j`; ``"normalized"``: the exact
             product constants; ``"agreement"``: :math:`Z_{ij}^{-1}` alone.
+        terms: the pairs' terms of these two beliefs (:func:`pair_terms`), when the caller has
+            them (computed here otherwise).
     """
-    t = delta_product_terms(human, robot, "normalized")
+    t = pair_terms(human, robot) if terms is None else terms
     if rule == "normalized":
         logc = t.log_normalized
     elif rule == "paper":
@@ -427,9 +451,10 @@ def intention_ambiguity(mixture: GaussianMixture, *, weight: float, separation: 
     return rep.sum(-1).reshape(w.shape[:-1])
 
 
-def best_agreement(human: GaussianMixture, robot: GaussianMixture) -> torch.Tensor:
-    """``(B)`` largest pairwise χ² agreement p-value (the statistic GSC's stop rule uses)."""
-    t = delta_product_terms(human, robot, "normalized")
+def best_agreement(human: GaussianMixture, robot: GaussianMixture, terms: PairTerms | None = None) -> torch.Tensor:
+    """``(B)`` largest pairwise χ² agreement p-value (the statistic GSC's stop rule uses);
+    ``terms``: as in :func:`coefficient_ratio`."""
+    t = pair_terms(human, robot) if terms is None else terms
     valid = torch.isfinite(human.logits).unsqueeze(-1) & torch.isfinite(robot.logits).unsqueeze(-2)
     p = chi2_survival(t.mahalanobis, human.event_size)
     return torch.where(valid, p, torch.zeros_like(p)).flatten(-2).amax(-1)

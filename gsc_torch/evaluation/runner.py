@@ -38,6 +38,7 @@ from .metrics import (
     intention_ambiguity,
     min_person_distance,
     obstacle_clearance,
+    pair_terms,
     path_metrics,
 )
 from .records import RecordStore, RunFolderError, RunLock, jsonable
@@ -278,6 +279,7 @@ class Evaluation:
         human_obst = obstacle_clearance(reference.path, batch.obstacles, batch.obstacle_radii, platform_radius=c.platform_radius)
         human_collision = (human_dist < c.person_radius) | (human_obst < 0)
         free = ~human_collision
+        pairs = pair_terms(batch.human, batch.robot)  # once for both pair metrics (no blended means / covariances)
         kw = dict(person_radius=c.person_radius, platform_radius=c.platform_radius)
         T = batch.horizon
         robot_paths = unflatten_trajectory(batch.robot.loc)  # B K T 2
@@ -292,8 +294,8 @@ class Evaluation:
             "both_multimodal": (nh > 1) & (nr > 1),
             "modes_human": nh,
             "modes_robot": nr,
-            "coef_ratio": coefficient_ratio(batch.human, batch.robot, c.ratio_coefficient),
-            "agreement": best_agreement(batch.human, batch.robot),
+            "coef_ratio": coefficient_ratio(batch.human, batch.robot, c.ratio_coefficient, terms=pairs),
+            "agreement": best_agreement(batch.human, batch.robot, terms=pairs),
             "free_path": free,
             "human_collision": human_collision,
             "human_min_person_distance": human_dist,
