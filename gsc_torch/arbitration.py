@@ -229,7 +229,7 @@ class GSCArbiter(Arbiter):
             out = self._forward_2x2(human, robot, hold)
             if out is not None:
                 return out
-        pw = _pairwise(human, robot, self.coefficient)
+        pw = _pairwise(human, robot, self.coefficient, skip_padded=True)
         human, robot = pw.human, pw.robot
         Kh, Kr = pw.log_coefficient.shape[-2:]
         D = human.event_size

@@ -131,11 +131,16 @@ def _factor_soa(h: tuple[torch.Tensor, ...], r: tuple[torch.Tensor, ...], check:
     return l11, l21, l22, z1, z2
 
 
-def _pairwise(human: GaussianMixture, robot: GaussianMixture, coefficient: Coefficient) -> _Pairwise:
+def _pairwise(human: GaussianMixture, robot: GaussianMixture, coefficient: Coefficient, skip_padded: bool = False) -> _Pairwise:
     """Coefficients of every pair (the cheap, O(K_h K_r) part every arbiter needs).
 
     Only differences of means enter (``Δ = μ_h - μ_r``), so the coefficients are translation
     invariant by construction, in float32 as in float64.
+
+    ``skip_padded`` (eagerly, blocks larger than 2 x 2): only the pairs of two non-padded modes
+    are factorised; the others get ``-inf`` coefficients as always but a Mahalanobis distance of
+    0 (callers that pass it mask those pairs), and no factor is kept: :func:`_blend` factorises
+    the selected pairs again (the same values as one factorisation of all pairs).
     """
     if coefficient not in ("normalized", "paper"):
         raise ValueError(f"coefficient must be 'normalized' or 'paper', got {coefficient!r}")
@@ -152,6 +157,10 @@ def _pairwise(human: GaussianMixture, robot: GaussianMixture, coefficient: Coeff
             log_norm = log_w + (log_pz - (_sum_blocks((l11 * l22).log()) + 0.5 * D * LOG_2PI))
             log_coef = log_norm if coefficient == "normalized" else log_w + log_pz
             return _Pairwise(human, robot, log_coef, log_norm, maha, None, None, (hs, rs))
+    if skip_padded and not _is_tracing():
+        pw = _pairwise_valid(human, robot, coefficient, log_w)
+        if pw is not None:
+            return pw
     S = human.block_covariance.unsqueeze(-4) + robot.block_covariance.unsqueeze(-5)  # ... Kh Kr C n n
     L = psd_safe_cholesky(S, name="human + robot covariance", batch_ndim=len(human.batch_shape))
     diff = human.loc_blocks.unsqueeze(-3) - robot.loc_blocks.unsqueeze(-4)  # ... Kh Kr C n
@@ -161,6 +170,33 @@ def _pairwise(human: GaussianMixture, robot: GaussianMixture, coefficient: Coeff
     log_norm = log_w + (log_pz - (block_half_log_det(L) + 0.5 * D * LOG_2PI))
     log_coef = log_norm if coefficient == "normalized" else log_w + log_pz
     return _Pairwise(human, robot, log_coef, log_norm, maha, L, z)
+
+
+def _pairwise_valid(human: GaussianMixture, robot: GaussianMixture, coefficient: Coefficient, log_w: torch.Tensor) -> _Pairwise | None:
+    """:func:`_pairwise` factorising only the pairs of two non-padded modes (``skip_padded``);
+    ``None`` where every pair is valid or some valid pair's ``S`` is not numerically PD (the
+    caller's path then jitters and names the batch element)."""
+    valid = log_w > float("-inf")  # ... Kh Kr (padded: -inf logits, so -inf log weights)
+    if bool(valid.all()):
+        return None
+    Kh, Kr, C, D = human.num_components, robot.num_components, human.num_blocks, human.event_size
+    n = D // C
+    P = valid.shape[:-2].numel()
+    flat = valid.flatten().nonzero().squeeze(-1)  # flat (problem, i, j) of the valid pairs
+    ih, ir = flat // Kr, flat // (Kh * Kr) * Kr + flat % Kr  # rows of the (P Kh) and (P Kr) modes
+    cov_h, cov_r = human.block_covariance.reshape(P * Kh, C, n, n), robot.block_covariance.reshape(P * Kr, C, n, n)
+    L, info = torch.linalg.cholesky_ex(cov_h[ih] + cov_r[ir])
+    if bool((info > 0).any()):
+        return None
+    diff = human.loc_blocks.reshape(P * Kh, C, n)[ih] - robot.loc_blocks.reshape(P * Kr, C, n)[ir]
+    z = solve_lower(L, diff)
+    zeros = log_w.new_zeros(P * Kh * Kr)
+    maha = zeros.index_copy(0, flat, z.pow(2).sum((-1, -2))).reshape(log_w.shape)
+    half_log_det = zeros.index_copy(0, flat, block_half_log_det(L)).reshape(log_w.shape)
+    log_pz = -0.5 * maha
+    log_norm = log_w + (log_pz - (half_log_det + 0.5 * D * LOG_2PI))
+    log_coef = log_norm if coefficient == "normalized" else log_w + log_pz
+    return _Pairwise(human, robot, log_coef, log_norm, maha, None, None)
 
 
 def _take(t: torch.Tensor, index: torch.Tensor, event_dims: int) -> torch.Tensor:
@@ -244,18 +280,25 @@ def _blend(
             hs = hs.gather(-2, ih.unsqueeze(-1).expand(5, *ih.shape, C))
             rs = rs.gather(-2, ir.unsqueeze(-1).expand(5, *ir.shape, C))
         return _blend_soa(hs, rs)
-    assert pw.factor is not None and pw.whitened is not None
-    L = pw.factor.flatten(-5, -4)  # ... Kh*Kr C n n (a view: factor is contiguous)
-    z = pw.whitened.flatten(-4, -3)
-    if index is not None:
-        L, z = _take(L, index, 3), _take(z, index, 2)
     cov_h, cov_r, mu_r = h.block_covariance, r.block_covariance, r.loc_blocks
-    if ih is None or ir is None:
-        cov_h = cov_h.unsqueeze(-4).expand(*batch, Kh, Kr, C, n, n).flatten(-5, -4)
-        cov_r = cov_r.unsqueeze(-5).expand(*batch, Kh, Kr, C, n, n).flatten(-5, -4)
-        mu_r = mu_r.unsqueeze(-4).expand(*batch, Kh, Kr, C, n).flatten(-4, -3)
-    else:
+    if pw.factor is None:  # only valid pairs were factorised (skip_padded): factorise the selected ones
+        assert ih is not None and ir is not None
         cov_h, cov_r, mu_r = _take(cov_h, ih, 3), _take(cov_r, ir, 3), _take(mu_r, ir, 2)
+        L = psd_safe_cholesky(cov_h + cov_r, name="human + robot covariance", batch_ndim=len(batch))
+        z = solve_lower(L, _take(h.loc_blocks, ih, 2) - mu_r)
+        L = L.contiguous()  # row-major, as a gathered factor is (the solves below then round alike)
+    else:
+        assert pw.whitened is not None
+        L = pw.factor.flatten(-5, -4)  # ... Kh*Kr C n n (a view: factor is contiguous)
+        z = pw.whitened.flatten(-4, -3)
+        if index is not None:
+            L, z = _take(L, index, 3), _take(z, index, 2)
+        if ih is None or ir is None:
+            cov_h = cov_h.unsqueeze(-4).expand(*batch, Kh, Kr, C, n, n).flatten(-5, -4)
+            cov_r = cov_r.unsqueeze(-5).expand(*batch, Kh, Kr, C, n, n).flatten(-5, -4)
+            mu_r = mu_r.unsqueeze(-4).expand(*batch, Kh, Kr, C, n).flatten(-4, -3)
+        else:
+            cov_h, cov_r, mu_r = _take(cov_h, ih, 3), _take(cov_r, ir, 3), _take(mu_r, ir, 2)
     shift = (cov_r @ solve_lower_t(L, z).unsqueeze(-1)).squeeze(-1)  # Σ_r S^{-1} Δ
     cov = cov_h @ cholesky_solve(cov_r, L)
     return shift, 0.5 * (cov + cov.transpose(-1, -2)), mu_r

@@ -378,8 +378,9 @@ class PairTerms(Protocol):
 def pair_terms(human: GaussianMixture, robot: GaussianMixture) -> PairTerms:
     """The δ-product's pairwise terms of two beliefs (the "normalized" rule), once for every pair
     metric of a batch: the values of :func:`gsc_torch.delta_product_terms`, without the blended
-    means and covariances (which no metric reads)."""
-    return _pairwise(human, robot, "normalized")
+    means and covariances (which no metric reads). Pairs with a padded mode are not factorised
+    (their distance reads 0; the metrics mask them)."""
+    return _pairwise(human, robot, "normalized", skip_padded=True)
 
 
 def coefficient_ratio(
