@@ -40,7 +40,7 @@ from .errors import IncompatibleMixturesError
 from .linalg import LOG_2PI, _is_tracing, block_half_log_det, cholesky_solve, psd_safe_cholesky, solve_lower, solve_lower_t
 from .mixture import GaussianMixture
 
-__all__ = ["delta_product", "DeltaProductTerms", "delta_product_terms", "Coefficient"]
+__all__ = ["delta_product", "DeltaProductTerms", "delta_product_terms", "PairCoefficients", "pair_coefficients", "Coefficient"]
 
 Coefficient = Literal["normalized", "paper"]
 
@@ -302,6 +302,25 @@ def _blend(
     shift = (cov_r @ solve_lower_t(L, z).unsqueeze(-1)).squeeze(-1)  # Σ_r S^{-1} Δ
     cov = cov_h @ cholesky_solve(cov_r, L)
     return shift, 0.5 * (cov + cov.transpose(-1, -2)), mu_r
+
+
+class PairCoefficients(NamedTuple):
+    """The coefficient fields of :class:`DeltaProductTerms` (``... x K_h x K_r``), without the
+    blended means and covariances."""
+
+    log_coefficient: torch.Tensor
+    log_normalized: torch.Tensor
+    mahalanobis: torch.Tensor
+
+
+def pair_coefficients(
+    human: GaussianMixture, robot: GaussianMixture, coefficient: Coefficient = "normalized", *, skip_padded: bool = False
+) -> PairCoefficients:
+    """The coefficients of every pair, as :func:`delta_product_terms` gives them (the same values),
+    without blending. ``skip_padded``: pairs with a padded mode are not factorised; their
+    ``mahalanobis`` reads 0 instead (their coefficients are ``-inf`` either way)."""
+    pw = _pairwise(human, robot, coefficient, skip_padded=skip_padded)
+    return PairCoefficients(pw.log_coefficient, pw.log_normalized, pw.mahalanobis)
 
 
 def delta_product_terms(human: GaussianMixture, robot: GaussianMixture, coefficient: Coefficient = "normalized") -> DeltaProductTerms:

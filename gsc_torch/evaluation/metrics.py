@@ -57,7 +57,7 @@ import torch
 
 from .. import GaussianMixture, chi2_survival, unflatten_trajectory
 from ..geometry import arc_length, closest_approach, point_segment_distance, polyline_length
-from ..product import _pairwise
+from ..product import pair_coefficients
 
 __all__ = [
     "MetricConfig",
@@ -380,7 +380,7 @@ def pair_terms(human: GaussianMixture, robot: GaussianMixture) -> PairTerms:
     metric of a batch: the values of :func:`gsc_torch.delta_product_terms`, without the blended
     means and covariances (which no metric reads). Pairs with a padded mode are not factorised
     (their distance reads 0; the metrics mask them)."""
-    return _pairwise(human, robot, "normalized", skip_padded=True)
+    return pair_coefficients(human, robot, "normalized", skip_padded=True)
 
 
 def coefficient_ratio(
