@@ -138,6 +138,21 @@ def time_update(model, repeats: int = 2000) -> dict[str, float]:
     return {"update_us": 1e6 * statistics.median(times), "predict_us": 1e6 * statistics.median(full)}
 
 
+def per_step_rows(model, obs: torch.Tensor, levels: torch.Tensor, nominal=(0.3935, 0.8647)) -> dict[str, list[float]]:
+    """Coverage of the ML component's regions per horizon step, for all windows and split by the base
+    speed (slow: below the model's ``min_speed``, where the walker mostly stands): the diagnosis of
+    where the regions are too wide (``--per-step``)."""
+    with torch.no_grad():
+        slow = model.frame(obs).speed < model.min_speed
+    out: dict[str, list[float]] = {}
+    for name, sel in (("all", torch.ones_like(slow)), ("slow", slow), ("moving", ~slow)):
+        if bool(sel.any()):
+            for p in nominal:
+                out[f"{name} {round(100 * p)}"] = [float(x) for x in (levels[sel] <= p).to(torch.float64).mean(0)]
+    out["share slow"] = [float(slow.to(torch.float64).mean())]
+    return out
+
+
 COLS = [
     ("ade", "ADE", 7),
     ("fde", "FDE", 7),
@@ -173,8 +188,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: leave the default)")
     p.add_argument("--plot", default="runs/bench_intent/reliability.png", help="reliability diagram PNG ('' = none)")
     p.add_argument("--goals", action="store_true", help="also run goal inference on eth and hotel")
+    p.add_argument(
+        "--model",
+        nargs="*",
+        default=[],
+        metavar="KEY=VALUE",
+        help="HumanIntentModel arguments (YAML values), e.g. mode_noise=true (default: the constructor's)",
+    )
+    p.add_argument("--per-step", action="store_true", help="also print the ML component's coverage per horizon step (all / slow / moving)")
     p.add_argument("--no-biwi", action="store_true", help="skip eth on processed/biwi_eth.txt (reported beside eth = obsmat)")
     args = p.parse_args(argv)
+    import yaml
+
+    model_args = {k: yaml.safe_load(v) for k, v in (item.split("=", 1) for item in args.model)}
     _quiet()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -195,12 +221,17 @@ def main(argv: list[str] | None = None) -> int:
     table: dict[str, dict[str, dict[str, float]]] = {}
     pooled: dict[str, list[torch.Tensor]] = {}
     goal_rows, model, kf_params = {}, None, {}
+    steps: dict[str, dict[str, list[float]]] = {}
     biwi: dict[str, dict[str, float]] | None = None
     for scene in args.scenes:
         dm = TrajectoryDataModule(test_scene=scene, data_root=str(root))
         dm.setup("fit")
         model, secs = train_human_model(
-            dm, max_epochs=args.max_epochs, lbfgs_max_iter=args.lbfgs_max_iter, trainer_kwargs=dict(enable_progress_bar=False)
+            dm,
+            max_epochs=args.max_epochs,
+            lbfgs_max_iter=args.lbfgs_max_iter,
+            trainer_kwargs=dict(enable_progress_bar=False),
+            **model_args,
         )
         sm = evaluate(model, dm.test.obs, dm.test.fut)
         kf = KalmanFilterCV(dt=dm.dt)
@@ -224,6 +255,8 @@ def main(argv: list[str] | None = None) -> int:
                 "kalman": summarise_scores(evaluate(kf, obs_b, fut_b)),
                 "cv": summarise_scores(constant_velocity_scores(obs_b, fut_b)),
             }
+        if args.per_step:
+            steps[scene] = per_step_rows(model, dm.test.obs, sm["ml_level"])
         if args.goals and scene in ("eth", "hotel"):
             goal_rows[scene] = goal_inference(model, dm, scene, root)
         print(
@@ -262,6 +295,13 @@ def main(argv: list[str] | None = None) -> int:
         curves = {name: reliability_curve(torch.cat(v)) for name, v in pooled.items()}
         out = plot_reliability(curves, args.plot, title="ETH/UCY leave-one-scene-out, per-step HDR coverage")
         print(f"reliability diagram: {out}")
+    if steps:
+        print("\nML component coverage per horizon step (%, nominal 39.3 / 86.5); slow = base speed below min_speed")
+        for scene, rows in steps.items():
+            print(f"{scene}: {100 * rows['share slow'][0]:.0f} % of windows slow")
+            for name, v in rows.items():
+                if name != "share slow":
+                    print(f"  {name:<10}" + "".join(f"{100 * x:6.1f}" for x in v))
     if goal_rows:
         print("\nGoal inference from the 8-step prefix against destinations.txt (accuracy of the top goal)")
         print(f"{'scene':<7}{'G':>4}{'given':>8}{'learned':>9}{'prior':>8}{'p(fallback)':>13}{'ADE':>7}{'minADE':>8}{'NLL/step':>9}")

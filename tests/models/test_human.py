@@ -335,3 +335,40 @@ def test_predict_rejects_inf_and_integer_obs():
         model.predict(obs)
     with pytest.raises(ValueError, match="floating-point"):
         model.predict(obs.long())
+
+
+def test_the_base_covariance_is_the_state_uncertainty_plus_q_times_the_future_wiener_kernel() -> None:
+    """The base GP is Markov: its future covariance is the propagated uncertainty of the current state
+    (the Kalman floor, PSD) plus exactly ``q W``, ``W`` the integrated-Wiener kernel from the last slot."""
+    m = HumanIntentModel(q=0.05)
+    obs, _ = synthetic_walks(6, generator=torch.Generator().manual_seed(12))
+    tau = m.future_times(12)
+    W = integrated_wiener_covariance(tau, tau, 1.0)
+    with torch.no_grad():
+        b = m.base(obs, 12)
+    assert float(torch.linalg.eigvalsh(b.cov - 0.05 * W).min()) > 0.0
+    assert float(torch.linalg.eigvalsh(b.cov - 0.06 * W).min()) < 0.0  # and no more than q W
+
+
+def test_futures_drawn_from_the_models_own_mixture_have_nominal_coverage(fitted: HumanIntentModel) -> None:
+    """The calibration code scores the model's own samples as calibrated: mixture HDR levels for draws
+    from the mixture, ML-component levels for draws from that component (4 binomial standard errors)."""
+    from gsc_torch.evaluation.calibration import NOMINAL, binomial_tolerance, coverage, trajectory_scores
+
+    B = 400
+    obs, _ = synthetic_walks(B, generator=torch.Generator().manual_seed(14))
+    with torch.no_grad():
+        gm = fitted.predict(obs)
+        torch.manual_seed(15)
+        fut = gm.sample().reshape(B, 2, 12).transpose(1, 2)
+        s = trajectory_scores(gm, fut, generator=torch.Generator().manual_seed(16))
+        one = gm.select(gm.logits.argmax(-1)[:, None])
+        s1 = trajectory_scores(one, one.sample().reshape(B, 2, 12).transpose(1, 2))
+    for p in NOMINAL:
+        tol = binomial_tolerance(p, B)  # the steps of one window are correlated: count windows, not points
+        assert abs(coverage(s["mix_level"], p) - p) < tol, (p, coverage(s["mix_level"], p))
+        assert abs(coverage(s1["ml_level"], p) - p) < tol, (p, coverage(s1["ml_level"], p))
+    # and a belief twice too wide is caught
+    wide = GaussianMixture(one.logits, one.loc, block_covariance=4.0 * one.block_covariance)
+    s4 = trajectory_scores(wide, one.sample().reshape(B, 2, 12).transpose(1, 2))
+    assert coverage(s4["ml_level"], NOMINAL[0]) - NOMINAL[0] > binomial_tolerance(NOMINAL[0], B)
