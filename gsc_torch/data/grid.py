@@ -199,7 +199,7 @@ def crowd_window(
     its :class:`SceneGrid` (built once) instead of the recording.
 
     Args:
-        recording: source tracks, or their grid (then its ``dt`` is used).
+        recording: source tracks, or their grid (built for this ``dt``).
         agent_id: ego agent to leave out.
         t0: reference time, seconds (for example ``TrajectoryWindows.t0[i]``).
         steps: number of time points.
@@ -216,7 +216,12 @@ def crowd_window(
     """
     if steps < 0:
         raise ValueError(f"steps must be >= 0, got {steps}")
-    grid = recording if isinstance(recording, SceneGrid) else scene_grid(recording, dt)
+    if isinstance(recording, SceneGrid):
+        grid = recording
+        if not math.isclose(float(dt), grid.dt, rel_tol=1e-9):
+            raise ValueError(f"dt = {dt} s, but the grid of {grid.name!r} was built for dt = {grid.dt} s; pass dt={grid.dt}")
+    else:
+        grid = scene_grid(recording, dt)
     win, ids = grid.window(t0, steps, offset=offset, exclude=agent_id, samples_only=True, tol=tol)
     out = torch.as_tensor(win, dtype=dtype)
     return (out, ids) if return_ids else out

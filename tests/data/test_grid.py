@@ -113,6 +113,9 @@ def test_time_stamps_off_every_grid_are_named():
     tr = Track("a", np.array([0.0, 0.4, 0.8137]), np.zeros((3, 2)))
     with pytest.raises(ValueError, match=r"recording 'jitter'.*dt / k.*resample"):
         scene_grid(Recording("jitter", "j.csv", {"a": tr}), DT)
+    grid = scene_grid(Recording("r", "r.txt", {"a": Track("a", DT * np.arange(4), np.zeros((4, 2)))}), DT)
+    with pytest.raises(ValueError, match=r"dt = 0.1 s, but the grid of 'r' was built for dt = 0.4 s"):
+        crowd_window(grid, None, 0.0, 3, dt=0.1)
     with pytest.raises(ValueError, match="holds no track"):
         scene_grid(Recording("empty", "e.csv", {}), DT)
     assert isinstance(scene_grid(Recording("r", "r.csv", {"a": Track("a", [0.0], [[1.0, 2.0]])}), DT), SceneGrid)
