@@ -214,8 +214,6 @@ def crowd_window(
         The M agents are those with a sample at one or more of the time points, in recording order.
         With ``return_ids=True``, the pair ``(positions, ids)`` with their ids (a list of str).
     """
-    if steps < 0:
-        raise ValueError(f"steps must be >= 0, got {steps}")
     if isinstance(recording, SceneGrid):
         grid = recording
         if not math.isclose(float(dt), grid.dt, rel_tol=1e-9):

@@ -80,10 +80,12 @@ def recorded_problems(
         rows: list[tuple[int, int]] = []
         wins = [extract_windows(r, obs_len, horizon, dt) for r in recs]
         grids: dict[int, Any] = {}  # each recording gridded once, when a problem first needs it
+        speeds: list[torch.Tensor] = []  # each window's recent speed (m/s)
         for ri, w in enumerate(wins):
             last = w.obs[:, -1].to(torch.float64)
             prev = w.obs[:, -1 - speed_window].to(torch.float64)
-            moving = ((last - prev).norm(dim=-1) / (speed_window * dt) > min_speed) & torch.isfinite(w.fut).all((-1, -2))
+            speeds.append((last - prev).norm(dim=-1) / (speed_window * dt))
+            moving = (speeds[-1] > min_speed) & torch.isfinite(w.fut).all((-1, -2))
             rows += [(ri, int(i)) for i in torch.nonzero(moving).flatten()]
         g = torch.Generator().manual_seed(seed + si)
         pick = torch.randperm(len(rows), generator=g)[:max_problems].sort().values
@@ -101,8 +103,7 @@ def recorded_problems(
             keep = keep[torch.isfinite(d[keep])]
             c = torch.full((horizon, max_people, 2), float("nan"), dtype=torch.float64)
             c[:, : len(keep)] = crowd[:, keep]
-            speed = (obs[-1] - obs[-1 - speed_window]).norm() / (speed_window * dt)
-            parts.append((obs[-1], fut[-1], fut, c, speed, torch.tensor(si)))
+            parts.append((obs[-1], fut[-1], fut, c, speeds[ri][i], torch.tensor(si)))
     if not parts:
         raise ValueError(f"no moving walker with a full future in {list(recordings)}")
     return RobotProblems(*(torch.stack([p[j] for p in parts]) for j in range(6)))
