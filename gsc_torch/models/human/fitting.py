@@ -18,6 +18,7 @@ learned parameters enter each mode's covariance as a scale and a rank-one term,
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import torch
@@ -40,6 +41,9 @@ class TrainingStatistics(NamedTuple):
         half_logdet: ``(N x 2)`` ``log det L`` per channel.
         rotation: ``(N x 2 x 2)``; speed: ``(N,)``; features: ``(N x F)``.
         heading_resid: ``(N x T x 2)`` heading-frame residual of the future (for the initialisation).
+        obs, fut: ``(N x T_obs x 2)``, ``(N x T x 2)`` the windows (float64; the standing regime's
+            GP depends on a fitted intensity, so it is conditioned again at every evaluation).
+        moving_evidence: ``(N,)`` the base GP's log evidence of each prefix.
     """
 
     whiten: torch.Tensor
@@ -50,6 +54,9 @@ class TrainingStatistics(NamedTuple):
     speed: torch.Tensor
     features: torch.Tensor
     heading_resid: torch.Tensor
+    obs: torch.Tensor | None = None
+    fut: torch.Tensor | None = None
+    moving_evidence: torch.Tensor | None = None
 
 
 def base_nll(model: HumanIntentModel, obs: torch.Tensor, fut: torch.Tensor) -> torch.Tensor:
@@ -106,8 +113,9 @@ def precompute(model: HumanIntentModel, obs: torch.Tensor, fut: torch.Tensor, ch
         tau_w = torch.einsum("bcst,t->bcs", M, tau)
         hl = L.diagonal(dim1=-2, dim2=-1).log().sum(-1)
         hr = torch.einsum("bji,btj->bti", b.frame.rotation, r)
-        parts.append((M, resid, tau_w, hl, b.frame.rotation, b.frame.speed, b.features, hr))
-    return TrainingStatistics(*(torch.cat([p[j] for p in parts]) for j in range(8)))
+        assert b.log_evidence is not None
+        parts.append((M, resid, tau_w, hl, b.frame.rotation, b.frame.speed, b.features, hr, o.to(torch.float64), f, b.log_evidence))
+    return TrainingStatistics(*(torch.cat([p[j] for p in parts]) for j in range(11)))
 
 
 @torch.no_grad()
@@ -145,7 +153,58 @@ def mixture_nll(model: HumanIntentModel, stats: TrainingStatistics) -> torch.Ten
     maha = (e.pow(2).sum(-1) - beta * dot.pow(2) / den) / g
     logdet = 2.0 * stats.half_logdet[:, None] + den.log() + T * g.log()
     lc = -0.5 * (maha + logdet).sum(-1) - T * LOG_2PI  # N K (two channels)
-    return -torch.logsumexp(model.mode_logits(stats.features) + lc, -1)
+    logw = model.mode_logits(stats.features)
+    if model.stationary:
+        if stats.obs is None or stats.fut is None or stats.moving_evidence is None:
+            raise ValueError("the standing regime needs TrainingStatistics from precompute (obs, fut, moving_evidence)")
+        odds, lc_s = _stationary_log_density(model, stats.obs, stats.fut, stats.moving_evidence)
+        logw = torch.cat([logw + torch.nn.functional.logsigmoid(-odds)[:, None], torch.nn.functional.logsigmoid(odds)[:, None]], -1)
+        lc = torch.cat([lc, lc_s[:, None]], -1)
+    return -torch.logsumexp(logw + lc, -1)
+
+
+def _stationary_log_density(
+    model: HumanIntentModel, obs: torch.Tensor, fut: torch.Tensor, moving_evidence: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``log odds (N,)`` and ``log N(future | standing regime) (N,)`` of each training window.
+
+    For fully observed prefixes the standing regime's covariance has a closed structure: given the
+    prefix, the future is the current position (posterior variance ``v_j`` at level ``j``) plus a
+    Wiener process and the annotation noise, ``P_j = v_j 1 1^T + q_s M + r_j I`` with
+    ``M = min(tau, tau')``, and its mean is constant in time. The level average is then
+    ``(r̄ I + q_s M) + a_c 1 1^T`` per channel (``a_c`` = mean of ``v_j`` plus the spread of the
+    level means), diagonal in the eigenbasis of ``M`` up to a rank-one term: the exact density costs
+    ``O(T)`` per window (Sherman-Morrison, determinant lemma). Prefixes with missing rows take the
+    general path (:meth:`HumanIntentModel.stationary_component` and a factorisation per window).
+    """
+    T = fut.shape[1]
+    mean_j, _, _, ll, valid = model.condition(obs, T, kind="stationary")
+    if not bool(valid.all()):
+        odds, m_s, c_s = model.stationary_component(obs, moving_evidence, T)
+        L = torch.linalg.cholesky(c_s)  # N 2 T T
+        e_s = torch.linalg.solve_triangular(L, (fut - m_s).transpose(-1, -2)[..., None], upper=False)[..., 0]
+        return odds, -0.5 * e_s.pow(2).sum((-1, -2)) - L.diagonal(dim1=-2, dim2=-1).log().sum((-1, -2)) - T * LOG_2PI
+    J = ll.shape[-1]
+    w = torch.softmax(ll, -1)  # N J
+    evidence = torch.logsumexp(ll, -1) - math.log(J)
+    odds = model.stationary_bias + model.log_stationary_temp.exp() * (evidence - moving_evidence)
+    q = model.log_stationary_q.exp()
+    tau = model.future_times(T)
+    r = model.level_r
+    P = model._solves(obs.shape[1], T, "stationary")["P"]  # J T T (differentiable in q_s)
+    v = P[:, 0, 0] - q * tau[0] - r  # J: posterior variance of the current position
+    mean = torch.einsum("nj,njtc->ntc", w, mean_j)
+    spread = (w[..., None] * (mean_j[:, :, 0] - mean[:, None, 0]).pow(2)).sum(1)  # N 2 (level means are constant in time)
+    a = (w * v).sum(-1)[:, None] + spread  # N 2
+    lam, U = torch.linalg.eigh(torch.minimum(tau[:, None], tau[None, :]))
+    d = (w * r).sum(-1)[:, None] + q * lam  # N T
+    y = torch.einsum("tk,ntc->nck", U, fut - mean)  # N 2 T
+    u = U.sum(0)  # U^T 1
+    yd = y / d[:, None]
+    den = 1.0 + a * (u.pow(2) / d).sum(-1)[:, None]  # N 2
+    maha = (y * yd).sum(-1) - a * (yd * u).sum(-1).pow(2) / den
+    logdet = d.log().sum(-1)[:, None] + den.log()
+    return odds, -0.5 * (maha + logdet).sum(-1) - T * LOG_2PI
 
 
 def fit_human_model(

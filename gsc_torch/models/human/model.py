@@ -27,6 +27,16 @@ acceleration of a quadratic fit to the prefix): ``w = softmax(W phi + b)``. Offs
 variances and the head are fitted together by the mixture NLL of the true futures given the
 prefixes (:mod:`gsc_torch.models.human.fitting`, full-batch L-BFGS).
 
+**The standing regime (``stationary=True``, off by default).** Beside the moving GP, a second GP
+explains the prefix: nearly constant *position* (the same initial position prior, a Wiener process
+of intensity ``q_s`` instead of a random velocity, the same noise levels), the interacting-multiple-
+model idea of target tracking. It adds one component: mean the current position, covariance the
+level-averaged posterior of that GP (so a standing walker is not held to the moving GP's floor,
+which at 4.8 s is metres wide). Its weight is the Bayesian comparison of the two GPs on the prefix,
+``logit w_s = b + t (log p(z | standing) - log p(z | moving))`` with the levels marginalised; the
+intention modes share ``1 - w_s``. ``q_s``, ``b`` and ``t`` (3 scalars) are fitted with the modes by
+the mixture NLL (:meth:`stationary_component`).
+
 **Goal modes (off unless asked for).** With a goal set (``goals`` or a ``scene`` whose goals were stored), goal-directed modes are added
 as before: moving at the current speed towards goal ``g`` (velocity blended with time constant
 ``goal_blend_time``), prior mass ``goal_rate`` and a von Mises heading likelihood of
@@ -87,7 +97,9 @@ class BasePrediction(NamedTuple):
     Attributes:
         mean: ``(B x T x 2)`` future mean; cov: ``(B x 2 x T x T)`` per-channel covariance
         (annotation noise included); frame: :class:`HumanFrame`; features: ``(B x F)`` head
-        inputs; level_log_post: ``(B x J)`` log posterior over the noise levels.
+        inputs; level_log_post: ``(B x J)`` log posterior over the noise levels; log_evidence:
+        ``(B,)`` log evidence of the prefix under the moving model, levels marginalised (up to a
+        constant shared with :meth:`HumanIntentModel.stationary_component`'s model).
     """
 
     mean: torch.Tensor
@@ -95,6 +107,7 @@ class BasePrediction(NamedTuple):
     frame: HumanFrame
     features: torch.Tensor
     level_log_post: torch.Tensor
+    log_evidence: torch.Tensor | None = None
 
 
 def _von_mises_kappa(mean_cos: float) -> float:
@@ -137,6 +150,8 @@ class HumanIntentModel(nn.Module):
         min_speed: below this speed (m/s) the heading says nothing about goals, and walkers
             below it do not shape the mode offsets at initialisation.
         goal_blend_time: seconds over which a goal mode turns towards its goal.
+        stationary: add the standing regime (one more component; see the module docstring).
+        stationary_q: initial intensity ``q_s`` of its Wiener process (m²/s), fitted.
 
     Example:
         >>> import torch
@@ -167,6 +182,8 @@ class HumanIntentModel(nn.Module):
         prune_threshold: float = 1e-3,
         min_speed: float = 0.2,
         goal_blend_time: float = 1.5,
+        stationary: bool = False,
+        stationary_q: float = 1e-3,
     ) -> None:
         super().__init__()
         if obs_len < 2 or horizon < 1 or num_modes < 1 or max_modes < 1:
@@ -182,11 +199,14 @@ class HumanIntentModel(nn.Module):
             raise ValueError(f"pos_var and vel_var must be positive, got {pos_var}, {vel_var}")
         if not 0.0 <= prune_threshold < 1.0:
             raise ValueError(f"prune_threshold must be in [0, 1), got {prune_threshold}")
+        if not (stationary_q > 0 and math.isfinite(stationary_q)):
+            raise ValueError(f"stationary_q must be positive, got {stationary_q}")
         self.obs_len, self.horizon, self.dt = int(obs_len), int(horizon), float(dt)
         self.num_modes, self.max_modes, self.prune_threshold = int(num_modes), int(max_modes), float(prune_threshold)
         self.q_init, self.r_levels = float(q), rs
         self.pos_var, self.vel_var = float(pos_var), float(vel_var)
         self.min_speed, self.goal_blend_time = float(min_speed), float(goal_blend_time)
+        self.stationary, self.stationary_q_init = bool(stationary), float(stationary_q)
         f64 = torch.float64
         K = self.num_modes
         self.offsets = nn.Parameter(torch.zeros(K, self.horizon, 2, dtype=f64))
@@ -198,11 +218,16 @@ class HumanIntentModel(nn.Module):
         self.register_buffer("goal_rate", torch.tensor(0.5, dtype=f64))
         self.register_buffer("fitted", torch.tensor(False))
         self.register_buffer("level_r", torch.tensor(rs, dtype=f64))
+        if self.stationary:
+            # the standing regime: log q_s (m²/s), log prior odds, log temperature of the evidence ratio
+            self.log_stationary_q = nn.Parameter(torch.tensor(math.log(self.stationary_q_init), dtype=f64))
+            self.stationary_bias = nn.Parameter(torch.tensor(-1.0, dtype=f64))
+            self.log_stationary_temp = nn.Parameter(torch.tensor(0.0, dtype=f64))
         self.kernel = IntegratedWienerKernel(pos_var=self.pos_var, vel_var=self.vel_var).to(f64)
         self.kernel.q = self.q_init
         #: scene name -> (goals (G x 2), log prior (G,)), float64; see :meth:`set_scene_goals`.
         self.scene_goals: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}
-        self._solve_cache: dict[tuple[int, int, float], dict[str, torch.Tensor]] = {}
+        self._solve_cache: dict[str, tuple[tuple[int, int, float], dict[str, torch.Tensor]]] = {}
 
     # ------------------------------------------------------------------ configuration
     @property
@@ -229,12 +254,14 @@ class HumanIntentModel(nn.Module):
             prune_threshold=self.prune_threshold,
             min_speed=self.min_speed,
             goal_blend_time=self.goal_blend_time,
+            stationary=self.stationary,
+            stationary_q=self.stationary_q_init,
         )
 
     def hyperparameters(self) -> dict[str, torch.Tensor]:
         """Learned values (detached): ``kick_a``, ``kick_b``, ``scale`` ``(K,)``, ``offsets (K x T x 2)``, head."""
         k = self.log_kick.detach().exp()
-        return {
+        out = {
             "kick_a": k[:, 0].clone(),
             "kick_b": k[:, 1].clone(),
             "scale": self.covariance_scale().detach().clone(),
@@ -242,10 +269,19 @@ class HumanIntentModel(nn.Module):
             "head_weight": self.head_weight.detach().clone(),
             "head_bias": self.head_bias.detach().clone(),
         }
+        if self.stationary:
+            out["stationary_q"] = self.log_stationary_q.detach().exp().clone()
+            out["stationary_bias"] = self.stationary_bias.detach().clone()
+            out["stationary_temperature"] = self.log_stationary_temp.detach().exp().clone()
+        return out
 
     def mode_parameters(self) -> list[nn.Parameter]:
-        """The parameters fitted by the mixture NLL (offsets, kick variances, weight head)."""
-        return [self.offsets, self.log_kick, self.log_scale, self.head_weight, self.head_bias]
+        """The parameters fitted by the mixture NLL (offsets, kick variances, weight head; with
+        ``stationary``, the standing regime's intensity, prior odds and evidence temperature)."""
+        ps = [self.offsets, self.log_kick, self.log_scale, self.head_weight, self.head_bias]
+        if self.stationary:
+            ps += [self.log_stationary_q, self.stationary_bias, self.log_stationary_temp]
+        return ps
 
     def parameter_count(self) -> int:
         """Fitted scalars: ``q`` plus :meth:`mode_parameters`."""
@@ -334,19 +370,37 @@ class HumanIntentModel(nn.Module):
         kvo = self.vel_var * a + k.q.reshape(()) * a.pow(2) / 2.0
         return {"Koo": Kall[:To, :To], "Kfo": Kall[To:, :To], "Kff": Kall[To:, To:], "kvo": kvo}
 
-    def _solves(self, t_obs: int, horizon: int) -> dict[str, torch.Tensor]:
-        """Per-level solves for a fully observed prefix (they depend on the layout and ``q`` only);
-        cached when no gradient is needed."""
-        key = (int(t_obs), int(horizon), float(self.kernel.raw_q.detach()))
+    def stationary_kernels(self, t_obs: int, horizon: int) -> dict[str, torch.Tensor]:
+        """Gram blocks of the standing regime (noise-free; differentiable in ``q_s``): position =
+        ``N(p_ref, pos_var)`` at the first slot plus a Wiener process of intensity ``q_s``,
+        ``k(t, t') = pos_var + q_s (min(t, t') - t_0)`` (the nearly-constant-position model)."""
+        if not self.stationary:
+            raise RuntimeError("this model has no standing regime (stationary=False)")
+        tau_o, tau_f = self.obs_times(t_obs), self.future_times(horizon)
+        t = torch.cat([tau_o, tau_f]) - tau_o[0]
+        Kall = self.pos_var + self.log_stationary_q.exp() * torch.minimum(t[:, None], t[None, :])
+        To = t_obs
+        return {"Koo": Kall[:To, :To], "Kfo": Kall[To:, :To], "Kff": Kall[To:, To:]}
+
+    def _kernels(self, kind: str, t_obs: int, horizon: int) -> dict[str, torch.Tensor]:
+        return self.level_kernels(t_obs, horizon) if kind == "moving" else self.stationary_kernels(t_obs, horizon)
+
+    def _kernel_key(self, kind: str) -> float:
+        return float(self.kernel.raw_q.detach()) if kind == "moving" else float(self.log_stationary_q.detach())
+
+    def _solves(self, t_obs: int, horizon: int, kind: str = "moving") -> dict[str, torch.Tensor]:
+        """Per-level solves for a fully observed prefix (they depend on the layout and the kernel's
+        intensity only); cached per ``kind`` when no gradient is needed."""
+        key = (int(t_obs), int(horizon), self._kernel_key(kind))
         use_cache = not torch.is_grad_enabled()
-        c = self._solve_cache.get(key) if use_cache else None
+        hit = self._solve_cache.get(kind) if use_cache else None
+        c = hit[1] if hit is not None and hit[0] == key else None
         if c is None:
-            k = self.level_kernels(t_obs, horizon)
+            k = self._kernels(kind, t_obs, horizon)
             eye_o = torch.eye(t_obs, dtype=torch.float64, device=self.level_r.device)
             Koo = k["Koo"][None] + self.level_r[:, None, None] * eye_o
             L = psd_safe_cholesky(Koo, name="prefix covariance")
             A = torch.cholesky_solve(k["Kfo"].T.expand(self.num_levels, -1, -1), L).transpose(-1, -2)  # J T To
-            av = torch.cholesky_solve(k["kvo"][None, :, None].expand(self.num_levels, -1, -1), L)[..., 0]  # J To
             eye_f = torch.eye(horizon, dtype=torch.float64, device=self.level_r.device)
             P = k["Kff"][None] - A @ k["Kfo"].T[None] + self.level_r[:, None, None] * eye_f
             Linv = torch.linalg.solve_triangular(L, eye_o.expand_as(L), upper=False)
@@ -354,26 +408,34 @@ class HumanIntentModel(nn.Module):
                 "L": L,
                 "Linv": Linv,
                 "A": A,
-                "av": av,
                 "P": 0.5 * (P + P.transpose(-1, -2)),
                 "half_logdet": L.diagonal(dim1=-2, dim2=-1).log().sum(-1),
             }
+            if "kvo" in k:
+                c["av"] = torch.cholesky_solve(k["kvo"][None, :, None].expand(self.num_levels, -1, -1), L)[..., 0]  # J To
             if use_cache:
-                self._solve_cache = {key: c}
+                self._solve_cache[kind] = (key, c)
         return c
 
-    def condition(self, obs: torch.Tensor, horizon: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    def condition(
+        self, obs: torch.Tensor, horizon: int, kind: str = "moving"
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """Exact GP conditioning of every level on the prefix.
 
         Args:
             obs: ``(B x T_obs x 2)`` float64, ``NaN`` rows missing (validated).
             horizon: ``T``.
+            kind: ``"moving"`` (the base GP, nearly constant velocity) or ``"stationary"`` (the
+                standing regime, nearly constant position; velocity zero).
 
         Returns:
             ``mean (B x J x T x 2)``, ``cov (B x J x T x T)`` (shared by the channels, noise
             included), ``velocity (B x J x 2)`` at the last slot, ``prefix log-likelihood
-            (B x J)`` (both channels, up to a constant common to the levels), ``valid (B x T_obs)``.
+            (B x J)`` (both channels, up to ``-T_obs log 2 pi``, a constant common to the levels
+            and the two kinds), ``valid (B x T_obs)``.
         """
+        if kind not in ("moving", "stationary"):
+            raise ValueError(f"kind must be 'moving' or 'stationary', got {kind!r}")
         valid = check_observations(obs)
         o = obs.to(torch.float64)
         B, To, _ = o.shape
@@ -381,30 +443,48 @@ class HumanIntentModel(nn.Module):
         ref = o[torch.arange(B, device=o.device), first]  # B 2
         z = torch.where(valid[..., None], o - ref[:, None], torch.zeros((), dtype=torch.float64, device=o.device))
         if bool(valid.all()):
-            c = self._solves(To, horizon)
+            c = self._solves(To, horizon, kind)
             mean = ref[:, None, None] + torch.einsum("jfo,boc->bjfc", c["A"], z)
-            vel = torch.einsum("jo,boc->bjc", c["av"], z)
+            if "av" in c:
+                vel = torch.einsum("jo,boc->bjc", c["av"], z)
+            else:
+                vel = torch.zeros(B, self.num_levels, 2, dtype=torch.float64, device=o.device)
             w = torch.einsum("jst,btc->bjsc", c["Linv"], z)
             ll = -0.5 * w.pow(2).sum((-1, -2)) - 2.0 * c["half_logdet"][None]
             cov = c["P"][None].expand(B, -1, -1, -1)
             return mean, cov, vel, ll, valid
-        k = self.level_kernels(To, horizon)
+        k = self._kernels(kind, To, horizon)
         eye_o = torch.eye(To, dtype=torch.float64, device=o.device)
         m2 = valid[:, None, :, None] & valid[:, None, None, :]
         Koo = torch.where(m2, (k["Koo"][None] + self.level_r[:, None, None] * eye_o)[None], eye_o)  # B J To To
         vm = valid[:, None, None, :].to(torch.float64)
         Kfo = k["Kfo"][None, None] * vm  # B J T To
-        kvo = k["kvo"][None, None] * valid[:, None, :].to(torch.float64)  # B J To
         L = psd_safe_cholesky(Koo, name="prefix covariance")
         A = torch.cholesky_solve(Kfo.transpose(-1, -2), L).transpose(-1, -2)
-        av = torch.cholesky_solve(kvo[..., None], L)[..., 0]
+        if "kvo" in k:
+            kvo = k["kvo"][None, None] * valid[:, None, :].to(torch.float64)  # B J To
+            av = torch.cholesky_solve(kvo[..., None], L)[..., 0]
+            vel = torch.einsum("bjo,boc->bjc", av, z)
+        else:
+            vel = torch.zeros(B, self.num_levels, 2, dtype=torch.float64, device=o.device)
         mean = ref[:, None, None] + torch.einsum("bjfo,boc->bjfc", A, z)
-        vel = torch.einsum("bjo,boc->bjc", av, z)
         w = torch.linalg.solve_triangular(L, z[:, None].expand(-1, self.num_levels, -1, -1), upper=False)
         ll = -0.5 * w.pow(2).sum((-1, -2)) - 2.0 * L.diagonal(dim1=-2, dim2=-1).log().sum(-1)
         eye_f = torch.eye(horizon, dtype=torch.float64, device=o.device)
         P = k["Kff"][None, None] - A @ Kfo.transpose(-1, -2) + self.level_r[None, :, None, None] * eye_f
         return mean, 0.5 * (P + P.transpose(-1, -2)), vel, ll, valid
+
+    @staticmethod
+    def _level_average(ll: torch.Tensor, mean_j: torch.Tensor, cov_j: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """Moment-match the level mixture (uniform prior): ``log posterior (B x J)``, ``log evidence (B,)``,
+        ``mean (B x T x 2)``, per-channel ``cov (B x 2 x T x T)``, the posterior weights ``(B x J)``."""
+        lp = torch.log_softmax(ll, -1)
+        evidence = torch.logsumexp(ll, -1) - math.log(ll.shape[-1])
+        w = lp.exp()
+        mean = torch.einsum("bj,bjtc->btc", w, mean_j)
+        d = mean_j - mean[:, None]
+        cov = torch.einsum("bj,bjst->bst", w, cov_j)[:, None] + torch.einsum("bj,bjsc,bjtc->bcst", w, d, d)
+        return lp, evidence, mean, 0.5 * (cov + cov.transpose(-1, -2)), w
 
     def base(self, obs: torch.Tensor, horizon: int | None = None) -> BasePrediction:
         """The level-averaged base prediction (:class:`BasePrediction`) of ``obs (B x T_obs x 2)``."""
@@ -412,13 +492,8 @@ class HumanIntentModel(nn.Module):
         if T < 1:
             raise ValueError(f"horizon must be >= 1, got {T}")
         mean_j, cov_j, vel_j, ll, valid = self.condition(obs, T)
-        lp = torch.log_softmax(ll, -1)  # uniform prior over the grid
-        w = lp.exp()
-        mean = torch.einsum("bj,bjtc->btc", w, mean_j)
+        lp, evidence, mean, cov, w = self._level_average(ll, mean_j, cov_j)  # uniform prior over the grid
         vel = torch.einsum("bj,bjc->bc", w, vel_j)
-        d = mean_j - mean[:, None]
-        cov = torch.einsum("bj,bjst->bst", w, cov_j)[:, None] + torch.einsum("bj,bjsc,bjtc->bcst", w, d, d)
-        cov = 0.5 * (cov + cov.transpose(-1, -2))
         speed = vel.norm(dim=-1)
         x_axis = torch.tensor([1.0, 0.0], dtype=torch.float64, device=vel.device)
         h = torch.where((speed > 0)[:, None], vel / speed.clamp_min(1e-300)[:, None], x_axis)
@@ -428,7 +503,7 @@ class HumanIntentModel(nn.Module):
         zeros = torch.zeros(B, dtype=torch.float64, device=vel.device)
         frame = HumanFrame(p0, vel, zeros, speed, _rotation_from_heading(h), zeros.to(torch.int64), valid)
         feats = self._features(obs, valid, speed, h)
-        return BasePrediction(mean, cov, frame, feats, lp)
+        return BasePrediction(mean, cov, frame, feats, lp, evidence)
 
     def frame(self, obs: torch.Tensor) -> HumanFrame:
         """The heading frame of ``obs (B x T_obs x 2)`` (see :class:`HumanFrame`)."""
@@ -489,6 +564,29 @@ class HumanIntentModel(nn.Module):
         scale = self.covariance_scale()[None, :, None, None, None]
         cov = scale * base.cov[:, None] + beta[..., None, None, None] * (tau[:, None] * tau[None, :])
         return self.mode_logits(base.features), self.mode_means(base, horizon), cov
+
+    # ------------------------------------------------------------------ the standing regime
+    def stationary_component(
+        self, obs: torch.Tensor, moving_evidence: torch.Tensor, horizon: int
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        r"""The standing regime: ``log odds (B,)``, ``mean (B x T x 2)``, ``cov (B x 2 x T x T)``.
+
+        A second GP explains the prefix: nearly constant *position* (a Wiener process of intensity
+        ``q_s``, the same annotation-noise levels, level-averaged like the base). Its weight is a
+        Bayesian model comparison of the two GPs on the prefix,
+        ``logit w_s = b + t (log p(z | standing) - log p(z | moving))``, the exact evidences with
+        the noise levels marginalised; ``q_s``, the prior odds ``b`` and the temperature ``t`` are
+        fitted by the mixture NLL of the futures (``t = 1`` is exact Bayes with prior odds ``e^b``).
+
+        Args:
+            obs: ``(B x T_obs x 2)`` the prefix (``NaN`` rows missing).
+            moving_evidence: ``(B,)`` :attr:`BasePrediction.log_evidence` of the same prefix.
+            horizon: ``T``.
+        """
+        mean_j, cov_j, _, ll, _ = self.condition(obs, horizon, kind="stationary")
+        _, evidence, mean, cov, _ = self._level_average(ll, mean_j, cov_j)
+        log_odds = self.stationary_bias + self.log_stationary_temp.exp() * (evidence - moving_evidence)
+        return log_odds, mean, cov
 
     # ------------------------------------------------------------------ goals
     def _goal_means(self, fr: HumanFrame, goals: torch.Tensor, tau_fut: torch.Tensor) -> torch.Tensor:
@@ -599,6 +697,12 @@ class HumanIntentModel(nn.Module):
         with torch.no_grad():
             base = self.base(obs, T)
             logw, mean, cov = self.components(base, T)
+            if self.stationary:
+                assert base.log_evidence is not None
+                odds, m_s, c_s = self.stationary_component(obs, base.log_evidence, T)
+                logw = torch.cat([logw + torch.nn.functional.logsigmoid(-odds)[:, None], torch.nn.functional.logsigmoid(odds)[:, None]], -1)
+                mean = torch.cat([mean, m_s[:, None]], 1)
+                cov = torch.cat([cov, c_s[:, None]], 1)
             if resolved is not None:
                 g, lp = resolved
                 post = self._goal_log_posterior(base.frame, g, lp)
