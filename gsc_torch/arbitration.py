@@ -7,9 +7,11 @@ evaluation can swap them by configuration.
 
 from __future__ import annotations
 
+import math
 import os
 from typing import Any, Literal, NamedTuple, Optional
 
+import numpy as np
 import torch
 import torch.utils._pytree as pytree
 from torch import nn
@@ -17,7 +19,7 @@ from torch import nn
 from .errors import IncompatibleMixturesError
 from .linalg import _is_tracing, exp_shifted, logsumexp
 from .mixture import GaussianMixture
-from .modes import _cols_params, _cols_search, _mode_search
+from .modes import _cols_params, _cols_search, _mode_search, _scalar_search
 from .product import Coefficient, _align, _blend, _blend_entries, _cols, _pairwise, _pairwise_cols, _take_cols
 
 __all__ = ["Arbiter", "ArbitrationResult", "GSCArbiter", "chi2_survival", "resolve_hold"]
@@ -200,6 +202,10 @@ class GSCArbiter(Arbiter):
         batch = _broadcast_batch(human, robot)
         if torch.compiler.is_compiling():
             return self._forward(human, robot, hold)
+        if batch.numel() == 1 and _scalar_ok(human, robot):  # one small problem: Python floats
+            out = self._forward_scalar(human, robot, hold, len(batch))
+            if out is not None:
+                return out
         chunk = self.chunk_size or max(1, self.chunk_bytes // _pair_bytes(human, robot))
         if batch.numel() <= chunk:
             return self._forward(human, robot, hold)
@@ -275,6 +281,107 @@ class GSCArbiter(Arbiter):
             joint = GaussianMixture._raw(top, loc, cov, local._tril)
         command = _hold_where(stop.unsqueeze(-1), hold, command, human, robot)
         return ArbitrationResult(command, joint, stop, pruned, pairs, log_evidence, agreement)
+
+    def _forward_scalar(
+        self, human: GaussianMixture, robot: GaussianMixture, hold: torch.Tensor | None, nb: int
+    ) -> ArbitrationResult | None:
+        """:meth:`_forward` for one ``D = 2`` float64 problem, eagerly, without gradients: the same
+        operations in Python floats (a few dozen microseconds instead of some 300 ATen calls);
+        ``None`` where some ``S`` is not numerically PD or two kept coefficients tie (the tensor
+        path then jitters, diagnoses or breaks the tie as always)."""
+        nh, nr = human._logits.dim() - 1, robot._logits.dim() - 1  # the broadcast batch has nb dims of size 1
+        hl, rl = _log_weights(_unnest(human.logits.tolist(), nh)), _log_weights(_unnest(robot.logits.tolist(), nr))
+        if hl is None or rl is None:
+            return None
+        Kh, Kr = len(hl), len(rl)
+        sqrt, log, exp, inf = math.sqrt, math.log, math.exp, math.inf
+        hs, rs = _entries(human, nh), _entries(robot, nr)
+        log_coef, log_norm, maha = [], [], []
+        factors = []  # per pair: the factor of S and the whitened difference, for the kept pairs' blend
+        for i in range(Kh):
+            ha, hb, hcc, hx, hy = hs[i]
+            for j in range(Kr):
+                ra, rb, rcc, rx, ry = rs[j]
+                if not ha + ra > 0:
+                    return None
+                l11 = sqrt(ha + ra)
+                l21 = (hb + rb) / l11
+                rest = (hcc + rcc) - l21 * l21
+                if not rest > 0:
+                    return None
+                l22 = sqrt(rest)
+                z1 = (hx - rx) / l11
+                z2 = ((hy - ry) - l21 * z1) / l22
+                m2 = z1 * z1 + z2 * z2
+                lw = hl[i] + rl[j]
+                ln = lw + (-0.5 * m2 - (log(l11 * l22) + _LOG_2PI))
+                log_norm.append(ln)
+                log_coef.append(ln if self.coefficient == "normalized" else lw + -0.5 * m2)
+                maha.append(m2)
+                factors.append((l11, l21, l22, z1, z2))
+        active_h, active_r = sum(v > -inf for v in hl), sum(v > -inf for v in rl)
+        if self.k is None:
+            k, n_keep = min(Kh, Kr), min(active_h, active_r)
+        else:
+            k = min(self.k, Kh * Kr)
+            n_keep = min(active_h * active_r, k)
+        order = sorted(range(Kh * Kr), key=lambda t: -log_coef[t])[:k]
+        ranked = sorted(log_coef, reverse=True)[: k + 1]
+        if any(u == v > -inf for u, v in zip(ranked, ranked[1:])):
+            return None  # ties: the order is torch.topk's business
+        top = [log_coef[t] if s < n_keep else -inf for s, t in enumerate(order)]
+        lse = _lse(log_coef)
+        log_evidence = lse if self.coefficient == "normalized" else _lse(log_norm)
+        pruned = max(-math.expm1(_lse(top) - lse), 0.0) + 0.0
+        best_maha = min((m2 for m2, c in zip(maha, log_coef) if c > -inf), default=inf)
+        agreement = exp(-0.5 * best_maha)
+        stop = agreement < self.agreement_level
+        pairs, shift, cov, mu_r = [], [], [], []
+        for s, t in enumerate(order):
+            i, j = divmod(t, Kr)
+            pairs.append([i, j] if s < n_keep else [-1, -1])
+            (ha, hb, hcc, _, _), (ra, rb, rcc, rx, ry) = hs[i], rs[j]
+            l11, l21, l22, z1, z2 = factors[t]
+            v2 = z2 / l22
+            v1 = (z1 - l21 * v2) / l11
+            d22 = l22 * l22
+            y1 = ra / l11
+            m21 = (rb - l21 * y1) / d22
+            m11 = (y1 - l21 * m21) / l11
+            y1 = rb / l11
+            m22 = (rcc - l21 * y1) / d22
+            m12 = (y1 - l21 * m22) / l11
+            c12 = 0.5 * ((ha * m12 + hb * m22) + (hb * m11 + hcc * m21))
+            cov.append((ha * m11 + hb * m21, c12, hb * m12 + hcc * m22))
+            shift.append((ra * v1 + rb * v2, rb * v1 + rcc * v2))
+            mu_r.append((rx, ry))
+        loc = [(x + s1, y + s2) for (x, y), (s1, s2) in zip(mu_r, shift)]
+        if self.argmax == "coefficient":
+            command = loc[0]
+        elif stop:
+            command = (0.0, 0.0)  # replaced by the hold value below
+        else:  # relative to the top pair's robot mean, as the tensor path
+            ox, oy = mu_r[0]
+            lwk = _log_weights(top)
+            assert lwk is not None
+            comps, starts = [], []
+            for s in range(n_keep):
+                a, b, c = cov[s]
+                det = a * c - b * b
+                (x, y), (s1, s2) = mu_r[s], shift[s]
+                comps.append((lwk[s] - 0.5 * log(det), (x - ox) + s1, (y - oy) + s2, c / det, -b / det, a / det))
+                starts.append(s)
+            found = _scalar_search(comps, starts, max_iter=self.max_iter, tol=_tol(self.tol, torch.float64))
+            bx, by, _ = max(found, key=lambda f: f[2])  # the first maximum, as argmax
+            command = (bx + ox, by + oy)
+        # results through numpy: from_numpy(np.array(list)) is ~3x cheaper than torch.tensor(list)
+        nest = lambda v, dtype=np.float64: torch.from_numpy(np.array(_nest(v, nb), dtype=dtype))  # noqa: E731
+        cmd = nest(list(command))
+        stop_t = nest(stop, np.bool_)
+        if stop or hold is not None:
+            cmd = _hold_where(stop_t.unsqueeze(-1), hold, cmd, human, robot)
+        joint = GaussianMixture._raw(nest(top), nest([list(v) for v in loc]), nest([[[[a, b], [b, c]]] for a, b, c in cov]), None)
+        return ArbitrationResult(cmd, joint, stop_t, nest(pruned), nest(pairs, np.int64), nest(log_evidence), nest(agreement))
 
     def _kept(self, Kh: int, Kr: int, active_h: torch.Tensor, active_r: torch.Tensor) -> tuple[int, torch.Tensor]:
         """``(k, n_keep)``: pairs gathered (static) and kept per problem (Thm. V.2's N_min by default)."""
@@ -369,6 +476,62 @@ def _hold_where(
     if hold is None and not _is_tracing() and not bool(stop.any()):
         return command
     return torch.where(stop, resolve_hold(hold, command, human, robot), command)
+
+
+def _scalar_ok(human: GaussianMixture, robot: GaussianMixture) -> bool:
+    """Whether :meth:`GSCArbiter._forward_scalar` may run: ``D = 2`` (one block) float64 on the
+    CPU on both sides, eagerly, and no gradient asked of any input."""
+    if human.event_size != 2 or robot.event_size != 2:
+        return False
+    if human.dtype != torch.float64 or robot.dtype != torch.float64 or not (human._loc.is_cpu and robot._loc.is_cpu):
+        return False
+    if human.num_blocks != 1 or robot.num_blocks != 1 or _is_tracing():
+        return False
+    if torch.is_grad_enabled():
+        tensors = (human._logits, human._loc, human._cov, human._tril, robot._logits, robot._loc, robot._cov, robot._tril)
+        return not any(t is not None and t.requires_grad for t in tensors)
+    return True
+
+
+def _nest(value: Any, depth: int) -> Any:
+    """``value`` wrapped in ``depth`` one-element lists (a batch of ones, as ``torch.tensor`` reads it)."""
+    for _ in range(depth):
+        value = [value]
+    return value
+
+
+def _unnest(value: Any, depth: int) -> Any:
+    for _ in range(depth):
+        value = value[0]
+    return value
+
+
+def _entries(m: GaussianMixture, nb: int) -> list[tuple[float, float, float, float, float]]:
+    """Each component's covariance entries ``a, b, c`` (``b`` the mean of both triangles, as the
+    tensor paths) and mean ``x, y``, of a one-problem 2-D mixture as Python floats."""
+    return [
+        (c[0][0], 0.5 * (c[0][1] + c[1][0]), c[1][1], x, y)
+        for (x, y), (c,) in zip(_unnest(m.loc.tolist(), nb), _unnest(m.block_covariance.tolist(), nb))
+    ]
+
+
+def _log_weights(logits: list[float]) -> list[float] | None:
+    """``log_softmax`` of a list (``None`` if no entry is finite)."""
+    m = max(logits)
+    if not m > -math.inf or m == math.inf:
+        return None
+    lse = m + math.log(sum(math.exp(v - m) for v in logits))
+    return [v - lse for v in logits]
+
+
+def _lse(values: list[float]) -> float:
+    m = max(values)
+    if not m > -math.inf:
+        return m
+    return m + math.log(sum(math.exp(v - m) for v in values))
+
+
+_LOG_2PI = math.log(2.0 * math.pi)
 
 
 def _tol(tol: float | None, dtype: torch.dtype) -> float:

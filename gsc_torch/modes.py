@@ -28,6 +28,7 @@ packages with AOTInductor, giving the eager result.
 
 from __future__ import annotations
 
+import math
 from typing import Callable, NamedTuple
 
 import torch
@@ -565,3 +566,70 @@ def _cols_search(
             active = torch.ones(keep.numel(), dtype=torch.bool, device=x1.device)
     out1, out2 = out1.index_copy(-1, work, w1), out2.index_copy(-1, work, w2)
     return out1, out2, _cols_log_prob(out1, out2, p), counts
+
+
+# ------------------------------------------------------------------------------------------------
+# One small D = 2 problem in Python floats (the arbiter's eager path for a single float64 problem
+# without gradients): a handful of components costs a few microseconds of scalar arithmetic, where
+# each tiny ATen call costs about one. The iteration is :func:`_mode_search`'s, operation for
+# operation (the same stopping rule, the same stretched steps after ``_NEWTON_AFTER``).
+def _scalar_search(
+    comps: list[tuple[float, float, float, float, float, float]], starts: list[int], *, max_iter: int, tol: float
+) -> list[tuple[float, float, float]]:
+    """Climb from the means of the components ``starts`` of the 2-D mixture ``comps`` (each
+    ``(lw, m1, m2, p11, p12, p22)``: log weight minus half log-determinant, mean, precision; only
+    components with a finite ``lw``); returns ``(x1, x2, log p)`` per start (``log p`` up to the
+    constant ``-log 2π``)."""
+    lo = -700.0
+    exp, log = math.exp, math.log
+
+    def terms(x1: float, x2: float) -> tuple[list[float], list[float], list[float], float]:
+        lps, q1s, q2s = [], [], []
+        for lw, m1, m2, p11, p12, p22 in comps:
+            d1, d2 = m1 - x1, m2 - x2
+            q1, q2 = p11 * d1 + p12 * d2, p12 * d1 + p22 * d2
+            lps.append(lw - 0.5 * (d1 * q1 + d2 * q2))
+            q1s.append(q1)
+            q2s.append(q2)
+        return lps, q1s, q2s, max(lps)
+
+    def lse(lps: list[float], m: float) -> float:
+        return m + log(sum(exp(v - m) if v - m > lo else 0.0 for v in lps))
+
+    def step(lps: list[float], q1s: list[float], q2s: list[float], m: float) -> tuple[float, float]:
+        a11 = a12 = a22 = g1 = g2 = 0.0
+        for (_, _, _, p11, p12, p22), v, q1, q2 in zip(comps, lps, q1s, q2s):
+            d = v - m
+            if d > lo:
+                e = exp(d)
+                a11 += e * p11
+                a12 += e * p12
+                a22 += e * p22
+                g1 += e * q1
+                g2 += e * q2
+        det = a11 * a22 - a12 * a12
+        return (a22 * g1 - a12 * g2) / det, (a11 * g2 - a12 * g1) / det
+
+    out = []
+    for s in starts:
+        x1, x2 = comps[s][1], comps[s][2]
+        beta = 1.0
+        for it in range(1, max_iter + 1):
+            lps, q1s, q2s, m = terms(x1, x2)
+            s1, s2 = step(lps, q1s, q2s, m)
+            c1, c2 = s1, s2
+            if it > _NEWTON_AFTER:  # stretched while that climbs (_stretch)
+                t1, t2 = beta * s1, beta * s2
+                n_lps, _, _, n_m = terms(x1 + t1, x2 + t2)
+                if lse(n_lps, n_m) >= lse(lps, m):
+                    c1, c2, beta = t1, t2, min(2.0 * beta, 1024.0)
+                else:
+                    beta = 1.0
+            n1, n2 = x1 + s1, x2 + s2
+            moved = max(abs(s1), abs(s2)) > tol * (1.0 + max(abs(n1), abs(n2)))
+            x1, x2 = x1 + c1, x2 + c2
+            if not moved:
+                break
+        lps, _, _, m = terms(x1, x2)
+        out.append((x1, x2, lse(lps, m)))
+    return out

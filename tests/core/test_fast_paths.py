@@ -89,3 +89,48 @@ def test_2x2_batch_last_path_exports_and_matches_eager():
     assert torch.equal(got.pairs, want.pairs) and torch.equal(got.stop, want.stop)
     assert_close(got.command, want.command, "exported command", scale=10)
     assert_close(got.joint.loc, want.joint.loc, "exported joint means", scale=10)
+
+
+def _tensor_path(arb: GSCArbiter, human: GaussianMixture, robot: GaussianMixture, hold, monkeypatch: pytest.MonkeyPatch):
+    with monkeypatch.context() as m:
+        m.setattr(GSCArbiter, "_forward_scalar", lambda self, h, r, hold, nb: None)
+        return arb(human, robot, hold)
+
+
+@pytest.mark.parametrize("shapes", [((), ()), ((1,), (1,)), ((), (1,)), ((1, 1), ())])
+@pytest.mark.parametrize("options", [{}, {"argmax": "coefficient"}, {"coefficient": "paper"}, {"k": 3}, {"agreement_level": 0.3}])
+def test_one_problem_in_python_floats_equals_the_tensor_path(shapes, options, monkeypatch):
+    """A single float64 D = 2 problem runs in Python floats: the tensor path's result, shapes and dtypes."""
+    torch.manual_seed(7)
+    arb = GSCArbiter(**options)
+    hold = torch.full((2,), 3.0, dtype=torch.float64)
+    for trial in range(40):
+        Kh, Kr = [(1, 1), (2, 2), (2, 3), (4, 4)][trial % 4]
+        h = random_mixture(shapes[0], K=Kh, D=2, dtype=torch.float64, spread=[0.3, 1.0, 2.0][trial % 3])
+        r = random_mixture(shapes[1], K=Kr, D=2, dtype=torch.float64, spread=[0.3, 1.0, 2.0][trial % 3])
+        if trial % 5 == 0 and Kr > 1:  # a padded robot mode
+            logits = r.logits.clone()
+            logits[..., -1] = float("-inf")
+            r = GaussianMixture(logits, r.loc, covariance_matrix=r.covariance_matrix)
+        with torch.no_grad():
+            got = arb(h, r, hold if trial % 3 == 0 else None)
+            want = _tensor_path(arb, h, r, hold if trial % 3 == 0 else None, monkeypatch)
+        assert torch.equal(got.pairs, want.pairs) and torch.equal(got.stop, want.stop)
+        for name in ("command", "pruned_mass", "log_evidence", "agreement"):
+            a, b = getattr(got, name), getattr(want, name)
+            assert a.shape == b.shape and a.dtype == b.dtype, name
+            assert float((a - b).abs().max()) <= (1e-7 if name == "command" else 1e-13), name
+        used = want.pairs[..., 0] >= 0
+        assert got.joint.loc.shape == want.joint.loc.shape and got.joint.block_covariance.shape == want.joint.block_covariance.shape
+        assert torch.equal(got.joint.logits == float("-inf"), want.joint.logits == float("-inf"))
+        assert_close(got.joint.logits[used], want.joint.logits[used], "kept log coefficients", scale=20)
+        assert_close(got.joint.loc[used], want.joint.loc[used], "kept means", scale=20)
+        assert_close(got.joint.block_covariance[used], want.joint.block_covariance[used], "kept covariances", scale=20)
+
+
+def test_one_problem_with_gradients_takes_the_tensor_path():
+    h = random_mixture((), K=2, D=2, dtype=torch.float64)
+    loc = h.loc.clone().requires_grad_()
+    h = GaussianMixture(h.logits, loc, covariance_matrix=h.covariance_matrix)
+    out = GSCArbiter()(h, random_mixture((), K=2, D=2, dtype=torch.float64))
+    assert out.command.requires_grad
