@@ -463,9 +463,12 @@ class GSCArbiter(Arbiter):
         )
 
 
-# Batches from this size take the batch-last 2 x 2 path; smaller ones (latency-bound: fewer ATen
-# calls matter more than vectorisation) the general path, whose 2 x 2 blocks are closed forms too.
-_COLS_MIN_BATCH = 64
+# Batches from this size take the batch-last 2 x 2 path (eagerly and traced): every 2 x 2 batch, so
+# that a traced program runs the eager iteration (one float64 problem runs the same iteration in
+# Python floats, :meth:`GSCArbiter._forward_scalar`). The general path's 2 x 2 closed forms remain
+# the fallback where some pair's ``S`` is not numerically PD. (An AOTInductor package of the
+# general path's mode search gave wrong commands for D = 2 at B = 1 with torch 2.13.)
+_COLS_MIN_BATCH = 1
 
 
 def _hold_where(

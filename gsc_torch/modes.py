@@ -571,8 +571,9 @@ def _cols_search(
 # ------------------------------------------------------------------------------------------------
 # One small D = 2 problem in Python floats (the arbiter's eager path for a single float64 problem
 # without gradients): a handful of components costs a few microseconds of scalar arithmetic, where
-# each tiny ATen call costs about one. The iteration is :func:`_mode_search`'s, operation for
-# operation (the same stopping rule, the same stretched steps after ``_NEWTON_AFTER``).
+# each tiny ATen call costs about one. The iteration is :func:`_cols_search`'s for one block,
+# operation for operation (mean-shift for ``_NEWTON_AFTER`` iterations, then the safeguarded
+# Newton / stretched steps of :func:`_cols_newton_step`; the same stopping rule).
 def _scalar_search(
     comps: list[tuple[float, float, float, float, float, float]], starts: list[int], *, max_iter: int, tol: float
 ) -> list[tuple[float, float, float]]:
@@ -580,7 +581,7 @@ def _scalar_search(
     ``(lw, m1, m2, p11, p12, p22)``: log weight minus half log-determinant, mean, precision; only
     components with a finite ``lw``); returns ``(x1, x2, log p)`` per start (``log p`` up to the
     constant ``-log 2π``)."""
-    lo = -700.0
+    lo = -700.0  # exp_shifted's float64 floor: terms below it are exactly zero
     exp, log = math.exp, math.log
 
     def terms(x1: float, x2: float) -> tuple[list[float], list[float], list[float], float]:
@@ -593,22 +594,8 @@ def _scalar_search(
             q2s.append(q2)
         return lps, q1s, q2s, max(lps)
 
-    def lse(lps: list[float], m: float) -> float:
-        return m + log(sum(exp(v - m) if v - m > lo else 0.0 for v in lps))
-
-    def step(lps: list[float], q1s: list[float], q2s: list[float], m: float) -> tuple[float, float]:
-        a11 = a12 = a22 = g1 = g2 = 0.0
-        for (_, _, _, p11, p12, p22), v, q1, q2 in zip(comps, lps, q1s, q2s):
-            d = v - m
-            if d > lo:
-                e = exp(d)
-                a11 += e * p11
-                a12 += e * p12
-                a22 += e * p22
-                g1 += e * q1
-                g2 += e * q2
-        det = a11 * a22 - a12 * a12
-        return (a22 * g1 - a12 * g2) / det, (a11 * g2 - a12 * g1) / det
+    def total(lps: list[float], m: float) -> float:
+        return sum(exp(v - m) if v - m > lo else 0.0 for v in lps)
 
     out = []
     for s in starts:
@@ -616,20 +603,46 @@ def _scalar_search(
         beta = 1.0
         for it in range(1, max_iter + 1):
             lps, q1s, q2s, m = terms(x1, x2)
-            s1, s2 = step(lps, q1s, q2s, m)
+            es = [exp(v - m) if v - m > lo else 0.0 for v in lps]
+            if it <= _NEWTON_AFTER:  # mean-shift (_cols_step: unnormalised responsibilities)
+                rs = es
+            else:
+                tot = sum(es)
+                rs = [e / tot for e in es]
+            a11 = a12 = a22 = g1 = g2 = n11 = n12 = n22 = 0.0
+            for (_, _, _, p11, p12, p22), r, q1, q2 in zip(comps, rs, q1s, q2s):
+                a11 += r * p11
+                a12 += r * p12
+                a22 += r * p22
+                rq1, rq2 = r * q1, r * q2
+                g1 += rq1
+                g2 += rq2
+                n11 += rq1 * q1
+                n12 += rq1 * q2
+                n22 += rq2 * q2
+            det = a11 * a22 - a12 * a12
+            s1, s2 = (a22 * g1 - a12 * g2) / det, (a11 * g2 - a12 * g1) / det
             c1, c2 = s1, s2
-            if it > _NEWTON_AFTER:  # stretched while that climbs (_stretch)
-                t1, t2 = beta * s1, beta * s2
-                n_lps, _, _, n_m = terms(x1 + t1, x2 + t2)
-                if lse(n_lps, n_m) >= lse(lps, m):
-                    c1, c2, beta = t1, t2, min(2.0 * beta, 1024.0)
+            if it > _NEWTON_AFTER:  # _cols_newton_step
+                h11 = a11 + g1 * g1 - n11
+                h12 = a12 + g1 * g2 - n12
+                h22 = a22 + g2 * g2 - n22
+                hdet = h11 * h22 - h12 * h12
+                nd = h11 > 0 and hdet > 0
+                if nd:
+                    t1, t2 = (h22 * g1 - h12 * g2) / hdet, (h11 * g2 - h12 * g1) / hdet
                 else:
-                    beta = 1.0
+                    t1, t2 = beta * s1, beta * s2
+                n_lps, _, _, _ = terms(x1 + t1, x2 + t2)
+                climbs = total(n_lps, m) >= tot
+                beta = min(2.0 * beta, 1024.0) if climbs and not nd else 1.0
+                if climbs:
+                    c1, c2 = t1, t2
             n1, n2 = x1 + s1, x2 + s2
             moved = max(abs(s1), abs(s2)) > tol * (1.0 + max(abs(n1), abs(n2)))
             x1, x2 = x1 + c1, x2 + c2
             if not moved:
                 break
         lps, _, _, m = terms(x1, x2)
-        out.append((x1, x2, lse(lps, m)))
+        out.append((x1, x2, log(total(lps, m)) + m))
     return out

@@ -163,3 +163,26 @@ def test_aoti_package_runs_in_a_fresh_process(tmp_path: Path):
         else:
             assert_close(a, b, f"package: {name}", scale=20)
     assert_close(got["joint_loc"], want.joint.loc, "package: joint.loc", scale=20)
+
+
+@TORCH_INTERNAL[0]
+@TORCH_INTERNAL[1]
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("c++") is None and shutil.which("g++") is None, reason="needs a C++ compiler")
+def test_aoti_package_of_one_planar_problem_gives_the_eager_result(tmp_path: Path):
+    """One float64 D = 2 problem (the latency case): the package's commands are the eager ones on
+    problems it was not built from (the general path's traced search gave wrong commands here)."""
+    torch.manual_seed(3)
+
+    def one() -> tuple[GaussianMixture, GaussianMixture]:
+        return random_mixture((), K=2, D=2, dtype=torch.float64, spread=0.8), random_mixture((), K=2, D=2, dtype=torch.float64, spread=0.8)
+
+    arb = GSCArbiter()
+    hold = torch.zeros(2, dtype=torch.float64)
+    h, r = one()
+    run = torch._inductor.aoti_load_package(arb.export_package(tmp_path / "one.pt2", h, r, hold))
+    for _ in range(20):
+        h, r = one()
+        got, want = run(h, r, hold), arb(h, r, hold)
+        assert torch.equal(got.pairs, want.pairs) and torch.equal(got.stop, want.stop)
+        assert float((got.command - want.command).abs().max()) < 1e-7
