@@ -114,10 +114,10 @@ def dm_endpoints(dm, scene: str, root) -> torch.Tensor:
     return torch.tensor([tr.xy[-1].tolist() for r in load_scene(scene, root) for tr in r.tracks.values()], dtype=torch.float64)
 
 
-def time_update(model, repeats: int = 2000) -> dict[str, float]:
+def time_update(model, repeats: int = 2000, with_goals: bool = True) -> dict[str, float]:
     from gsc_torch.models import HumanIntentTracker
 
-    goals = torch.tensor([[10.0, 0.0], [0.0, 10.0], [-10.0, 0.0], [0.0, -10.0]])
+    goals = torch.tensor([[10.0, 0.0], [0.0, 10.0], [-10.0, 0.0], [0.0, -10.0]]) if with_goals else None
     tr = HumanIntentTracker(model, num_agents=1, goals=goals)
     pos = torch.zeros(1, 2)
     step = torch.tensor([[0.5, 0.1]])
@@ -136,6 +136,17 @@ def time_update(model, repeats: int = 2000) -> dict[str, float]:
             model.predict(obs, 12, goals)
             full.append(time.perf_counter() - t0)
     return {"update_us": 1e6 * statistics.median(times), "predict_us": 1e6 * statistics.median(full)}
+
+
+def print_update_times(model) -> None:
+    """The tracker's per-step update at B = 1, without goals (the shipped checkpoints) and with 4."""
+    print()
+    for with_goals in (False, True):
+        t = time_update(model, with_goals=with_goals)
+        print(
+            f"Per-step update (HumanIntentTracker, B=1, {'4 goals' if with_goals else 'no goals'}, 8 obs, 12 ahead): "
+            f"median {t['update_us']:.0f} us; full predict() for comparison: {t['predict_us']:.0f} us"
+        )
 
 
 def per_step_rows(model, obs: torch.Tensor, levels: torch.Tensor, nominal=(0.3935, 0.8647)) -> dict[str, list[float]]:
@@ -197,6 +208,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--per-step", action="store_true", help="also print the ML component's coverage per horizon step (all / slow / moving)")
     p.add_argument("--no-biwi", action="store_true", help="skip eth on processed/biwi_eth.txt (reported beside eth = obsmat)")
+    p.add_argument(
+        "--tracker-only",
+        metavar="CKPT",
+        help="only time the online tracker's per-step update with this checkpoint (no data, no training)",
+    )
     args = p.parse_args(argv)
     import yaml
 
@@ -204,6 +220,12 @@ def main(argv: list[str] | None = None) -> int:
     _quiet()
     if args.threads:
         torch.set_num_threads(args.threads)
+    if args.tracker_only:
+        from gsc_torch.models import HumanIntentModel
+
+        print_update_times(HumanIntentModel.from_checkpoint(args.tracker_only))
+        print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
+        return 0
     from gsc_torch.data import DATA_ROOT_ENV, find_data_root
 
     root = find_data_root(args.data_root)
@@ -311,11 +333,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"{g['ade_goals']:>7.3f}{g['min_ade_goals']:>8.3f}{g['nll_goals']:>9.3f}"
             )
     if model is not None:
-        t = time_update(model)
-        print(
-            f"\nPer-step update (HumanIntentTracker, B=1, 4 goals, 8 obs, 12 ahead): median {t['update_us']:.0f} us; "
-            f"full predict() for comparison: {t['predict_us']:.0f} us"
-        )
+        print_update_times(model)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; wall {time.perf_counter() - t_start:.0f} s")
     return 0
 

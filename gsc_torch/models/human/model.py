@@ -240,8 +240,11 @@ class HumanIntentModel(nn.Module):
         return self.kernel.q.reshape(()).expand(self.num_levels)
 
     def config(self) -> dict[str, Any]:
-        """The constructor arguments as plain values (for checkpoints and Lightning)."""
-        return dict(
+        """The constructor arguments as plain values (for checkpoints and Lightning).
+
+        The standing regime's two settings are included only when it is on, so a model without
+        it writes the same checkpoint as before the option existed."""
+        cfg = dict(
             obs_len=self.obs_len,
             horizon=self.horizon,
             dt=self.dt,
@@ -254,9 +257,10 @@ class HumanIntentModel(nn.Module):
             prune_threshold=self.prune_threshold,
             min_speed=self.min_speed,
             goal_blend_time=self.goal_blend_time,
-            stationary=self.stationary,
-            stationary_q=self.stationary_q_init,
         )
+        if self.stationary:
+            cfg.update(stationary=True, stationary_q=self.stationary_q_init)
+        return cfg
 
     def hyperparameters(self) -> dict[str, torch.Tensor]:
         """Learned values (detached): ``kick_a``, ``kick_b``, ``scale`` ``(K,)``, ``offsets (K x T x 2)``, head."""
@@ -481,9 +485,12 @@ class HumanIntentModel(nn.Module):
         lp = torch.log_softmax(ll, -1)
         evidence = torch.logsumexp(ll, -1) - math.log(ll.shape[-1])
         w = lp.exp()
-        mean = torch.einsum("bj,bjtc->btc", w, mean_j)
+        B, J, T, _ = mean_j.shape
+        wr = w[:, None, :]  # B 1 J: the level sums as batched products (einsum's own result, fewer dispatches)
+        mean = (wr @ mean_j.reshape(B, J, T * 2)).reshape(B, T, 2)
         d = mean_j - mean[:, None]
-        cov = torch.einsum("bj,bjst->bst", w, cov_j)[:, None] + torch.einsum("bj,bjsc,bjtc->bcst", w, d, d)
+        spread = (d * w[..., None, None]).permute(0, 3, 2, 1) @ d.permute(0, 3, 1, 2)  # B 2 T T
+        cov = (wr @ cov_j.reshape(B, J, T * T)).reshape(B, 1, T, T) + spread
         return lp, evidence, mean, 0.5 * (cov + cov.transpose(-1, -2)), w
 
     def base(self, obs: torch.Tensor, horizon: int | None = None) -> BasePrediction:
@@ -493,7 +500,7 @@ class HumanIntentModel(nn.Module):
             raise ValueError(f"horizon must be >= 1, got {T}")
         mean_j, cov_j, vel_j, ll, valid = self.condition(obs, T)
         lp, evidence, mean, cov, w = self._level_average(ll, mean_j, cov_j)  # uniform prior over the grid
-        vel = torch.einsum("bj,bjc->bc", w, vel_j)
+        vel = (w[:, None, :] @ vel_j)[:, 0]
         speed = vel.norm(dim=-1)
         x_axis = torch.tensor([1.0, 0.0], dtype=torch.float64, device=vel.device)
         h = torch.where((speed > 0)[:, None], vel / speed.clamp_min(1e-300)[:, None], x_axis)
@@ -659,6 +666,7 @@ class HumanIntentModel(nn.Module):
         *,
         goal_prior: torch.Tensor | None = None,
         scene: str | None = None,
+        validate_args: bool = True,
     ) -> GaussianMixture:
         """The GP mixture over the next ``horizon`` positions of every agent.
 
@@ -670,6 +678,8 @@ class HumanIntentModel(nn.Module):
                 for ``scene``; else only the intention modes.
             goal_prior: ``(G,)`` prior weights of ``goals`` (default uniform).
             scene: name of a scene whose stored goals (:meth:`set_scene_goals`) to use.
+            validate_args: check the mixture's parameters (``False`` skips checks that hold by
+                construction: the online tracker's hot path; ``obs`` is validated either way).
 
         Returns:
             :class:`~gsc_torch.GaussianMixture`: batch ``(B,)``, ``K`` components (pruned ones
@@ -680,6 +690,7 @@ class HumanIntentModel(nn.Module):
             logits.to(obs.dtype),
             mean.transpose(-1, -2).reshape(*mean.shape[:2], -1).to(obs.dtype),
             block_covariance=cov.to(obs.dtype),
+            validate_args=validate_args,
         )
 
     forward = predict

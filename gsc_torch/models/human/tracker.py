@@ -18,7 +18,9 @@ class HumanIntentTracker:
     by construction. The per-level GP solves of a fully observed window depend only on the window
     length and the horizon, so the model caches them (``HumanIntentModel._solves``) and a
     steady-state update is a few small matrix products; windows with missing rows take the
-    model's masked path.
+    model's masked path. The returned mixture skips :class:`~gsc_torch.GaussianMixture`'s
+    parameter checks (its covariances are positive definite by construction; the measurements
+    are checked here).
 
     Args:
         model: a fitted :class:`HumanIntentModel` (used without gradients).
@@ -73,4 +75,6 @@ class HumanIntentTracker:
             raise ValueError(f"xy contains inf for agent {int(torch.isinf(xy).any(-1).nonzero()[0, 0])}; use NaN for no measurement")
         self.buffer = torch.cat([self.buffer[:, 1:], xy[:, None]], 1)
         self.steps += 1
-        return self.model.predict(self.buffer.to(self.dtype), self.horizon, self.goals, goal_prior=self.goal_prior, scene=self.scene)
+        return self.model.predict(
+            self.buffer.to(self.dtype), self.horizon, self.goals, goal_prior=self.goal_prior, scene=self.scene, validate_args=False
+        )
