@@ -157,6 +157,10 @@ class GSCArbiter(Arbiter):
     libtorch, flat tensors in the order of :meth:`export_package`'s docstring). Traced programs are
     for inference and skip the eager diagnostics (jitter, named errors): validate inputs first.
     Chunking is off under tracing; export with the batch size you will run.
+
+    Latency: one float64 ``D = 2`` problem on the CPU, eagerly and with no input requiring
+    gradients, is arbitrated in Python floats (the same operations and mode search as the
+    batched path, which is what a traced program runs; results agree to the search's tolerance).
     """
 
     def __init__(
