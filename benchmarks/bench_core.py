@@ -75,7 +75,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 import gsc_torch  # noqa: E402
-from gsc_torch import GaussianMixture, GSCArbiter, NumericalWarning, delta_product  # noqa: E402
+from gsc_torch import GaussianMixture, GSCArbiter, NumericalWarning, delta_product, load_package  # noqa: E402
 
 T_TRAJ = 20  # D = 2 * T_TRAJ = 40 for the trajectory problems
 NP_DTYPES = {"float32": np.float32, "float64": np.float64}
@@ -702,8 +702,14 @@ def anchors(args: argparse.Namespace) -> None:
             with tempfile.TemporaryDirectory() as tmp:
                 path = default.export_package(os.path.join(tmp, "gsc.pt2"), h, r, hold)
                 package = torch._inductor.aoti_load_package(path)
+                flat_package = load_package(path)  # the same package, without torch's pytree wrapper
             print(f"#   AOTInductor package built and loaded in {time.perf_counter() - t0:.1f} s", flush=True)
+            flat = flat_package.flat_inputs(h, r, hold)
+            same = all(torch.equal(a, b) for a, b in zip(flat_package.run(flat), torch.utils._pytree.tree_leaves(package(h, r, hold))))
+            print(f"#   load_package (no pytree wrapper, fast={flat_package.fast}): the pytree route's tensors: {same}", flush=True)
             group["aoti"] = lambda: package(h, r, hold)
+            group["aoti_result"] = lambda: flat_package(h, r, hold)
+            group["aoti_flat"] = lambda: flat_package.run(flat)
         secs = time_group(group, args.budget)
         cfg = "float64 B=1 2×2 D=2"
         nv = secs["naive"]
@@ -716,6 +722,8 @@ def anchors(args: argparse.Namespace) -> None:
             ("compiled", "default, torch.compile fullgraph"),
             ("exported", "default, torch.export module"),
             ("aoti", "default, AOTInductor package"),
+            ("aoti_result", "same package, gsc_torch.load_package"),
+            ("aoti_flat", "same package, load_package(...).run(flat)"),
         ):
             if key in secs:
                 add(cfg, name, secs[key], 1, "naive", secs[key] / nv)

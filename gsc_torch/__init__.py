@@ -7,6 +7,7 @@ shape conventions (``...``, ``K``, ``T``, ``C``, ``D``) used in every docstring.
 
 from .arbitration import Arbiter, ArbitrationResult, GSCArbiter, chi2_survival
 from .baselines import LinearBlendArbiter, MixtureLinearBlendArbiter, PolicyBlendArbiter, SwitchingArbiter
+from .deploy import PackagedArbiter, load_package
 from .errors import IncompatibleMixturesError, InvalidMixtureError, NotPSDError, NumericalWarning
 from .linalg import psd_safe_cholesky
 from .mixture import GaussianMixture, block_diag_blocks, flatten_trajectory, unflatten_trajectory
@@ -28,6 +29,7 @@ __all__ = [
     "ModeSearchResult",
     "NotPSDError",
     "NumericalWarning",
+    "PackagedArbiter",
     "PolicyBlendArbiter",
     "SwitchingArbiter",
     "block_diag_blocks",
@@ -36,6 +38,7 @@ __all__ = [
     "delta_product_terms",
     "find_modes",
     "flatten_trajectory",
+    "load_package",
     "psd_safe_cholesky",
     "unflatten_trajectory",
 ]

@@ -152,9 +152,13 @@ class GSCArbiter(Arbiter):
     (human, robot, hold))`` work for every option and give the eager result; the
     :class:`ArbitrationResult` and its :class:`GaussianMixture` pass out of the program (both are
     registered pytrees with serialised names). :meth:`export_package` builds an AOTInductor
-    ``.pt2`` package in one call; load it with ``torch._inductor.aoti_load_package(path)`` after
-    ``import gsc_torch`` (Python), or with ``torch::inductor::AOTIModelPackageLoader`` (C++ /
-    libtorch, flat tensors in the order of :meth:`export_package`'s docstring). Traced programs are
+    ``.pt2`` package in one call; load it with :func:`gsc_torch.load_package` (Python: the
+    :class:`ArbitrationResult`, or flat tensors through :meth:`PackagedArbiter.run` without torch's
+    pytree wrapper, which takes about as long as the package itself for one problem), with
+    ``torch._inductor.aoti_load_package(path)`` after ``import gsc_torch`` (the same results
+    through that wrapper), or with ``torch::inductor::AOTIModelPackageLoader`` (C++ / libtorch:
+    ``loader.run(inputs)`` on the flat tensors in the order of :meth:`export_package`'s docstring,
+    the call :meth:`PackagedArbiter.run` makes). Traced programs are
     for inference and skip the eager diagnostics (jitter, named errors): validate inputs first.
     Chunking is off under tracing; export with the batch size you will run.
 
@@ -219,12 +223,17 @@ class GSCArbiter(Arbiter):
         """Export this arbiter for the example inputs and build an AOTInductor package at ``path``.
 
         The package runs ``forward(human, robot, hold)`` for inputs of the same shapes and dtype.
-        In Python: ``torch._inductor.aoti_load_package(path)(human, robot, hold)`` returns an
-        :class:`ArbitrationResult` (``import gsc_torch`` first). From C++ the loader takes the
-        flat inputs ``[h.logits, h.loc, h.block_covariance, h.block_scale_tril, r.logits, r.loc,
-        r.block_covariance, r.block_scale_tril, hold]`` and returns the flat outputs ``[command,
-        joint.logits, joint.loc, joint.block_covariance, joint.block_scale_tril, stop,
-        pruned_mass, pairs, log_evidence, agreement]``.
+        In Python: ``gsc_torch.load_package(path)`` returns a :class:`~gsc_torch.deploy.PackagedArbiter`:
+        ``(human, robot, hold)`` gives the :class:`ArbitrationResult`, ``.run(flat)`` the flat
+        outputs of the flat inputs, neither through torch's pytree wrapper that
+        ``torch._inductor.aoti_load_package(path)(human, robot, hold)`` adds (the same results;
+        ``import gsc_torch`` first). The flat inputs (``gsc_torch.deploy.PACKAGE_INPUTS``) are
+        ``[h.logits, h.loc, h.block_covariance, h.block_scale_tril, r.logits, r.loc,
+        r.block_covariance, r.block_scale_tril, hold]``, the flat outputs
+        (``gsc_torch.deploy.PACKAGE_OUTPUTS``) ``[command, joint.logits, joint.loc,
+        joint.block_covariance, joint.block_scale_tril, stop, pruned_mass, pairs, log_evidence,
+        agreement]``; from C++, ``torch::inductor::AOTIModelPackageLoader(path).run(inputs)``
+        takes and returns the same ``std::vector<at::Tensor>``.
 
         Returns:
             The package path.

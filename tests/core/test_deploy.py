@@ -8,6 +8,7 @@ import shutil
 import subprocess
 import sys
 import textwrap
+import warnings
 from pathlib import Path
 
 import pytest
@@ -15,6 +16,7 @@ import torch
 
 from gsc_torch import ArbitrationResult, GaussianMixture, GSCArbiter
 from gsc_torch.demo import fork_problem
+from gsc_torch.deploy import PACKAGE_INPUTS, PACKAGE_OUTPUTS, PackagedArbiter, _expected_specs
 from gsc_torch.modes import _mode_search
 from gsc_torch.testing import assert_close, random_mixture
 
@@ -129,7 +131,17 @@ import gsc_torch  # registers the result types before the package is loaded
 spec = torch.load(sys.argv[2])
 run = torch._inductor.aoti_load_package(sys.argv[1])
 out = run(spec["human"], spec["robot"], spec["hold"])
-torch.save({{k: getattr(out, k) for k in {fields}}} | {{"joint_loc": out.joint.loc}}, sys.argv[3])
+saved = {{k: getattr(out, k) for k in {fields}}} | {{"joint_loc": out.joint.loc}}
+# the same package without the pytree wrapper: the result, and the flat outputs of the flat inputs
+arbiter = gsc_torch.load_package(sys.argv[1])
+assert arbiter.fast, arbiter
+direct = arbiter(spec["human"], spec["robot"], spec["hold"])
+flat = arbiter.run(arbiter.flat_inputs(spec["human"], spec["robot"], spec["hold"]))
+saved["pytree_leaves"] = torch.utils._pytree.tree_leaves(out)
+saved["direct_leaves"] = torch.utils._pytree.tree_leaves(direct)
+saved["flat"] = flat
+saved["direct_type"] = (type(direct).__name__, type(direct.joint).__name__)
+torch.save(saved, sys.argv[3])
 """
 
 
@@ -163,26 +175,144 @@ def test_aoti_package_runs_in_a_fresh_process(tmp_path: Path):
         else:
             assert_close(a, b, f"package: {name}", scale=20)
     assert_close(got["joint_loc"], want.joint.loc, "package: joint.loc", scale=20)
+    # load_package: the same tensors as the pytree route, as a result and as flat outputs
+    assert got["direct_type"] == ("ArbitrationResult", "GaussianMixture")
+    assert len(got["flat"]) == len(PACKAGE_OUTPUTS) == len(got["pytree_leaves"])
+    for name, a, b, c in zip(PACKAGE_OUTPUTS, got["flat"], got["direct_leaves"], got["pytree_leaves"]):
+        assert torch.equal(a, c) and torch.equal(b, c), f"load_package: {name} differs from the pytree route"
+
+
+def _loader_double(spec: list[str]):
+    """A stand-in for torch's loaded package: its loader reports ``spec`` and runs the eager arbiter."""
+    arb = GSCArbiter()
+
+    class Loader:
+        def get_call_spec(self) -> list[str]:
+            return spec
+
+        def run(self, flat):
+            h, r = GaussianMixture(*flat[0:2], block_covariance=flat[2]), GaussianMixture(*flat[4:6], block_covariance=flat[6])
+            return torch.utils._pytree.tree_leaves(arb(h, r, flat[8]))
+
+    class Model:
+        loader = Loader()
+
+        def __call__(self, human, robot, hold):
+            return arb(human, robot, hold)
+
+    return Model()
+
+
+def test_packaged_arbiter_order_and_fallback():
+    """The flat order is the pytree order of (human, robot, hold) and of the ArbitrationResult; a
+    package with another call spec is refused; without loader.run, calls take the pytree route."""
+    h, r, hold = problems(0, torch.float64)
+    want = GSCArbiter()(h, r, hold)
+    in_spec, out_spec = _expected_specs()
+    flat_in, got_in = torch.utils._pytree.tree_flatten(((h, r, hold), {}))
+    assert got_in == in_spec and all(a is b for a, b in zip(flat_in, PackagedArbiter.flat_inputs(h, r, hold)))
+    assert len(flat_in) == len(PACKAGE_INPUTS)
+    flat_out, got_out = torch.utils._pytree.tree_flatten(want)
+    assert got_out == out_spec and len(flat_out) == len(PACKAGE_OUTPUTS)
+    rebuilt = PackagedArbiter.result(flat_out)
+    assert all(a is b for a, b in zip(torch.utils._pytree.tree_leaves(rebuilt), flat_out))
+
+    specs = [torch.utils._pytree.treespec_dumps(in_spec), torch.utils._pytree.treespec_dumps(out_spec)]
+    fast = PackagedArbiter(_loader_double(specs))
+    assert fast.fast
+    assert_same_result(fast(h, r, hold), want, "flat route")
+    with pytest.raises(ValueError, match="export_package"):
+        PackagedArbiter(_loader_double([specs[0], torch.utils._pytree.treespec_dumps(torch.utils._pytree.tree_structure((hold, hold)))]))
+
+    class Bare:  # a loaded package without the loader attribute
+        def __call__(self, human, robot, hold):
+            return GSCArbiter()(human, robot, hold)
+
+    with pytest.warns(UserWarning, match="pytree wrapper"):
+        slow = PackagedArbiter(Bare())
+    assert not slow.fast
+    assert_same_result(slow(h, r, hold), want, "fallback")
+    for a, b in zip(slow.run(PackagedArbiter.flat_inputs(h, r, hold)), flat_out):
+        assert torch.equal(a, b)
+
+
+NEEDS_CXX = pytest.mark.skipif(shutil.which("c++") is None and shutil.which("g++") is None, reason="needs a C++ compiler")
+
+
+def one_planar() -> tuple[GaussianMixture, GaussianMixture]:
+    return random_mixture((), K=2, D=2, dtype=torch.float64, spread=0.8), random_mixture((), K=2, D=2, dtype=torch.float64, spread=0.8)
+
+
+def planar_problems() -> list[tuple[GaussianMixture, GaussianMixture]]:
+    """20 float64 D = 2 problems after the one the package is built from (seed 3)."""
+    torch.manual_seed(3)
+    one_planar()
+    return [one_planar() for _ in range(20)]
+
+
+@pytest.fixture(scope="module")
+def planar_package(tmp_path_factory: pytest.TempPathFactory) -> str:
+    """A package of the default arbiter for one float64 D = 2 problem (the latency case)."""
+    torch.manual_seed(3)
+    h, r = one_planar()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        warnings.simplefilter("ignore", FutureWarning)
+        return GSCArbiter().export_package(tmp_path_factory.mktemp("planar") / "one.pt2", h, r, torch.zeros(2, dtype=torch.float64))
 
 
 @TORCH_INTERNAL[0]
 @TORCH_INTERNAL[1]
 @pytest.mark.slow
-@pytest.mark.skipif(shutil.which("c++") is None and shutil.which("g++") is None, reason="needs a C++ compiler")
-def test_aoti_package_of_one_planar_problem_gives_the_eager_result(tmp_path: Path):
+@NEEDS_CXX
+def test_aoti_package_of_one_planar_problem_gives_the_eager_result(planar_package: str):
     """One float64 D = 2 problem (the latency case): the package's commands are the eager ones on
     problems it was not built from (the general path's traced search gave wrong commands here)."""
-    torch.manual_seed(3)
-
-    def one() -> tuple[GaussianMixture, GaussianMixture]:
-        return random_mixture((), K=2, D=2, dtype=torch.float64, spread=0.8), random_mixture((), K=2, D=2, dtype=torch.float64, spread=0.8)
-
     arb = GSCArbiter()
     hold = torch.zeros(2, dtype=torch.float64)
-    h, r = one()
-    run = torch._inductor.aoti_load_package(arb.export_package(tmp_path / "one.pt2", h, r, hold))
-    for _ in range(20):
-        h, r = one()
+    run = torch._inductor.aoti_load_package(planar_package)
+    for h, r in planar_problems():
         got, want = run(h, r, hold), arb(h, r, hold)
         assert torch.equal(got.pairs, want.pairs) and torch.equal(got.stop, want.stop)
         assert float((got.command - want.command).abs().max()) < 1e-7
+
+
+PLANAR_CHILD = """
+import sys, torch
+import gsc_torch
+arbiter = gsc_torch.load_package(sys.argv[1])  # no pytree wrapper
+assert arbiter.fast, arbiter
+problems, hold = torch.load(sys.argv[2])
+flat = [arbiter.run(arbiter.flat_inputs(h, r, hold)) for h, r in problems]
+direct = [tuple(arbiter(h, r, hold)[i] for i in (0, 2, 4)) for h, r in problems]
+torch.save((flat, direct), sys.argv[3])
+"""
+
+
+@TORCH_INTERNAL[0]
+@TORCH_INTERNAL[1]
+@pytest.mark.slow
+@NEEDS_CXX
+def test_flat_package_of_one_planar_problem_in_a_fresh_process(planar_package: str, tmp_path: Path):
+    """gsc_torch.load_package in a new interpreter, on flat tensors and as a result, gives the
+    eager commands, kept pairs and stops on the 20 problems above."""
+    arb = GSCArbiter()
+    hold = torch.zeros(2, dtype=torch.float64)
+    problems_ = planar_problems()
+    torch.save((problems_, hold), tmp_path / "inputs.pt")
+    env = dict(os.environ, PYTHONWARNINGS="ignore")
+    p = subprocess.run(
+        [sys.executable, "-c", PLANAR_CHILD, planar_package, str(tmp_path / "inputs.pt"), str(tmp_path / "out.pt")],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=env,
+    )
+    assert p.returncode == 0, p.stderr[-2000:]
+    flat, direct = torch.load(tmp_path / "out.pt")
+    order = {name: i for i, name in enumerate(PACKAGE_OUTPUTS)}
+    for (h, r), outs, (command, stop, pairs) in zip(problems_, flat, direct):
+        want = arb(h, r, hold)
+        assert torch.equal(outs[order["pairs"]], want.pairs) and torch.equal(outs[order["stop"]], want.stop)
+        assert float((outs[order["command"]] - want.command).abs().max()) < 1e-7
+        assert torch.equal(command, outs[order["command"]]) and torch.equal(stop, want.stop) and torch.equal(pairs, want.pairs)
