@@ -222,7 +222,9 @@ class GSCArbiter(Arbiter):
     def export_package(self, path: str | os.PathLike[str], human: GaussianMixture, robot: GaussianMixture, hold: torch.Tensor) -> str:
         """Export this arbiter for the example inputs and build an AOTInductor package at ``path``.
 
-        The package runs ``forward(human, robot, hold)`` for inputs of the same shapes and dtype.
+        The package runs ``forward(human, robot, hold)`` for inputs of the same shapes and dtype
+        (stored in the package's metadata, ``gsc_torch.inputs``, and checked by
+        :class:`~gsc_torch.deploy.PackagedArbiter`).
         In Python: ``gsc_torch.load_package(path)`` returns a :class:`~gsc_torch.deploy.PackagedArbiter`:
         ``(human, robot, hold)`` gives the :class:`ArbitrationResult`, ``.run(flat)`` the flat
         outputs of the flat inputs, neither through torch's pytree wrapper that
@@ -238,9 +240,13 @@ class GSCArbiter(Arbiter):
         Returns:
             The package path.
         """
+        from .deploy import input_signature  # deploy imports this module
+
         with torch.no_grad():
             program = torch.export.export(self, (human, robot, hold))
-            return str(torch._inductor.aoti_compile_and_package(program, package_path=os.fspath(path)))
+            # the example's shapes and dtypes travel in the package: PackagedArbiter checks its inputs against them
+            configs = {"aot_inductor.metadata": {"gsc_torch.inputs": input_signature(human, robot, hold)}}
+            return str(torch._inductor.aoti_compile_and_package(program, package_path=os.fspath(path), inductor_configs=configs))
 
     def _forward(self, human: GaussianMixture, robot: GaussianMixture, hold: torch.Tensor | None) -> ArbitrationResult:
         human, robot = _align(human, robot)

@@ -25,6 +25,7 @@ Example:
 
 from __future__ import annotations
 
+import json
 import os
 import warnings
 from collections.abc import Callable, Sequence
@@ -36,7 +37,7 @@ import torch.utils._pytree as pytree
 from .arbitration import ArbitrationResult
 from .mixture import GaussianMixture
 
-__all__ = ["PACKAGE_INPUTS", "PACKAGE_OUTPUTS", "PackagedArbiter", "load_package"]
+__all__ = ["PACKAGE_INPUTS", "PACKAGE_OUTPUTS", "PackagedArbiter", "input_signature", "load_package"]
 
 PACKAGE_INPUTS = (
     "human.logits",
@@ -76,16 +77,25 @@ def _expected_specs() -> tuple[pytree.TreeSpec, pytree.TreeSpec]:
     return in_spec, out_spec
 
 
+def input_signature(human: GaussianMixture, robot: GaussianMixture, hold: torch.Tensor) -> str:
+    """The shapes, dtypes and strides of the flat inputs (:data:`PACKAGE_INPUTS`) as JSON, stored in a package's metadata."""
+    flat = PackagedArbiter.flat_inputs(human, robot, hold)
+    return json.dumps([[list(t.shape), str(t.dtype).removeprefix("torch."), list(t.stride())] for t in flat])
+
+
 class PackagedArbiter:
     """A loaded AOTInductor package of an arbiter, callable without torch's pytree wrapper.
 
     Build it with :func:`load_package` (or wrap the result of
     ``torch._inductor.aoti_load_package``). The package runs for inputs of the shapes, dtypes,
     strides and device of the example inputs it was exported with (:meth:`flat_inputs` of the
-    example: contiguous tensors here); neither this class nor torch's wrapper checks them,
-    and other shapes, dtypes or strides give wrong numbers rather than errors (torch 2.13): pass
-    ``.contiguous()`` tensors of the exported shapes, and validate inputs first, as for any traced
-    program.
+    example: contiguous tensors here). Torch's own wrapper does not check them, and other
+    shapes, dtypes or strides give wrong numbers rather than errors (torch 2.13), so this class
+    checks every input against the signature :meth:`GSCArbiter.export_package` stores in the
+    package (shape, dtype, strides; ``ValueError`` naming the input) before each call
+    (``run(inputs, check=False)`` skips it on inputs known to be right; a package without the
+    signature is run unchecked, with a warning at load). Validate values (finite, positive
+    definite) first, as for any traced program.
 
     * :meth:`run` takes the flat input tensors in :data:`PACKAGE_INPUTS` order and returns the
       flat outputs in :data:`PACKAGE_OUTPUTS` order: the fastest route from Python, and the same
@@ -103,6 +113,8 @@ class PackagedArbiter:
     def __init__(self, model: Callable[..., Any]) -> None:
         self.model = model
         self.fast = False
+        #: ``(shape, dtype, stride)`` of every flat input, from the package (``None``: not stored, not checked)
+        self.signature: list[tuple[tuple[int, ...], torch.dtype, tuple[int, ...]]] | None = None
         loader = getattr(model, "loader", None)
         if loader is None or not hasattr(loader, "run") or not hasattr(loader, "get_call_spec"):
             warnings.warn(
@@ -119,6 +131,11 @@ class PackagedArbiter:
             )
         self._run: Callable[[Sequence[torch.Tensor]], list[torch.Tensor]] = loader.run
         self.fast = True
+        meta = loader.get_metadata() if hasattr(loader, "get_metadata") else {}
+        if "gsc_torch.inputs" in meta:
+            self.signature = [(tuple(sh), getattr(torch, dt), tuple(st)) for sh, dt, st in json.loads(meta["gsc_torch.inputs"])]
+        else:
+            warnings.warn("PackagedArbiter: the package stores no input signature; its inputs are not checked", UserWarning, stacklevel=2)
 
     @staticmethod
     def flat_inputs(human: GaussianMixture, robot: GaussianMixture, hold: torch.Tensor) -> list[torch.Tensor]:
@@ -141,17 +158,40 @@ class PackagedArbiter:
         command, logits, loc, cov, tril, stop, pruned, pairs, log_evidence, agreement = outputs
         return ArbitrationResult(command, GaussianMixture._raw(logits, loc, cov, tril), stop, pruned, pairs, log_evidence, agreement)
 
-    def run(self, inputs: Sequence[torch.Tensor]) -> list[torch.Tensor]:
-        """The package on flat tensors: :data:`PACKAGE_INPUTS` in, :data:`PACKAGE_OUTPUTS` out."""
+    def check(self, inputs: Sequence[torch.Tensor]) -> None:
+        """Raise ``ValueError`` naming the first flat input whose shape, dtype or strides differ from
+        the package's example (a no-op for a package without a stored signature)."""
+        sig = self.signature
+        if sig is None:
+            return
+        if len(inputs) != len(sig):
+            raise ValueError(f"the package takes {len(sig)} flat inputs {PACKAGE_INPUTS}, got {len(inputs)}")
+        for name, t, (shape, dtype, stride) in zip(PACKAGE_INPUTS, inputs, sig):
+            if not isinstance(t, torch.Tensor):
+                raise ValueError(f"package input {name!r}: expected a tensor, got {type(t).__name__}")
+            if t.shape != shape or t.dtype != dtype or t.stride() != stride:
+                raise ValueError(
+                    f"package input {name!r}: expected a {shape} {dtype} tensor with strides {stride} (the exported example), "
+                    f"got {tuple(t.shape)} {t.dtype} with strides {t.stride()}; export a package for these inputs, "
+                    "or build them the way the example was built"
+                )
+
+    def run(self, inputs: Sequence[torch.Tensor], check: bool = True) -> list[torch.Tensor]:
+        """The package on flat tensors: :data:`PACKAGE_INPUTS` in, :data:`PACKAGE_OUTPUTS` out
+        (``check``: the inputs against the package's signature, :meth:`check`)."""
+        if check:
+            self.check(inputs)
         if self.fast:
             return self._run(inputs)
         h, r = GaussianMixture._raw(*inputs[0:4]), GaussianMixture._raw(*inputs[4:8])
         return list(pytree.tree_leaves(self.model(h, r, inputs[8])))
 
     def __call__(self, human: GaussianMixture, robot: GaussianMixture, hold: torch.Tensor) -> ArbitrationResult:
+        flat = self.flat_inputs(human, robot, hold)
+        self.check(flat)
         if not self.fast:
             return self.model(human, robot, hold)  # type: ignore[no-any-return]
-        return self.result(self._run(self.flat_inputs(human, robot, hold)))
+        return self.result(self._run(flat))
 
     def __repr__(self) -> str:
         return f"PackagedArbiter(fast={self.fast})"

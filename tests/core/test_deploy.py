@@ -16,7 +16,7 @@ import torch
 
 from gsc_torch import ArbitrationResult, GaussianMixture, GSCArbiter
 from gsc_torch.demo import fork_problem
-from gsc_torch.deploy import PACKAGE_INPUTS, PACKAGE_OUTPUTS, PackagedArbiter, _expected_specs
+from gsc_torch.deploy import PACKAGE_INPUTS, PACKAGE_OUTPUTS, PackagedArbiter, _expected_specs, input_signature, load_package
 from gsc_torch.modes import _mode_search
 from gsc_torch.testing import assert_close, random_mixture
 
@@ -182,13 +182,16 @@ def test_aoti_package_runs_in_a_fresh_process(tmp_path: Path):
         assert torch.equal(a, c) and torch.equal(b, c), f"load_package: {name} differs from the pytree route"
 
 
-def _loader_double(spec: list[str]):
-    """A stand-in for torch's loaded package: its loader reports ``spec`` and runs the eager arbiter."""
+def _loader_double(spec: list[str], metadata: dict[str, str] | None = None):
+    """A stand-in for torch's loaded package: its loader reports ``spec`` and ``metadata`` and runs the eager arbiter."""
     arb = GSCArbiter()
 
     class Loader:
         def get_call_spec(self) -> list[str]:
             return spec
+
+        def get_metadata(self) -> dict[str, str]:
+            return metadata or {}
 
         def run(self, flat):
             h, r = GaussianMixture(*flat[0:2], block_covariance=flat[2]), GaussianMixture(*flat[4:6], block_covariance=flat[6])
@@ -218,11 +221,25 @@ def test_packaged_arbiter_order_and_fallback():
     assert all(a is b for a, b in zip(torch.utils._pytree.tree_leaves(rebuilt), flat_out))
 
     specs = [torch.utils._pytree.treespec_dumps(in_spec), torch.utils._pytree.treespec_dumps(out_spec)]
-    fast = PackagedArbiter(_loader_double(specs))
+    fast = PackagedArbiter(_loader_double(specs, {"gsc_torch.inputs": input_signature(h, r, hold)}))
     assert fast.fast
     assert_same_result(fast(h, r, hold), want, "flat route")
     with pytest.raises(ValueError, match="export_package"):
         PackagedArbiter(_loader_double([specs[0], torch.utils._pytree.treespec_dumps(torch.utils._pytree.tree_structure((hold, hold)))]))
+    # inputs that differ from the exported example are named errors, not wrong numbers
+    flat = PackagedArbiter.flat_inputs(h, r, hold)
+    bad_shape = list(flat)
+    bad_shape[8] = torch.zeros(*hold.shape[:-1], hold.shape[-1] + 1, dtype=hold.dtype)
+    bad_dtype = [t.float() if i == 1 else t for i, t in enumerate(flat)]
+    strided = [t.transpose(-1, -2).contiguous().transpose(-1, -2) if i == 5 else t for i, t in enumerate(flat)]
+    for bad, name in ((bad_shape, "hold"), (bad_dtype, "human.loc"), (strided, "robot.loc")):
+        with pytest.raises(ValueError, match=f"package input '{name}'"):
+            fast.run(bad)
+    with pytest.raises(ValueError, match="9 flat inputs"):
+        fast.run(flat[:8])
+    with pytest.warns(UserWarning, match="no input signature"):
+        unchecked = PackagedArbiter(_loader_double(specs))
+    assert unchecked.signature is None
 
     class Bare:  # a loaded package without the loader attribute
         def __call__(self, human, robot, hold):
@@ -275,6 +292,12 @@ def test_aoti_package_of_one_planar_problem_gives_the_eager_result(planar_packag
         got, want = run(h, r, hold), arb(h, r, hold)
         assert torch.equal(got.pairs, want.pairs) and torch.equal(got.stop, want.stop)
         assert float((got.command - want.command).abs().max()) < 1e-7
+    # the package carries its example's signature: a float32 problem is refused by name
+    packaged = load_package(planar_package)
+    assert packaged.signature is not None and packaged.signature[8] == ((2,), torch.float64, (1,))
+    h, r = planar_problems()[0]
+    with pytest.raises(ValueError, match="package input 'human.logits'"):
+        packaged(GaussianMixture(h.logits.float(), h.loc.float(), block_covariance=h.block_covariance.float()), r, hold)
 
 
 PLANAR_CHILD = """
