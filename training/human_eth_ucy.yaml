@@ -35,6 +35,8 @@ model:
       prune_threshold: 0.001
       min_speed: 0.2
       goal_blend_time: 1.5
+      stationary: true  # the standing regime (nearly constant position), fitted after the modes
+      stationary_q: 0.001
   num_goals: 0          # goal modes off: they did not help on leave-one-scene-out ETH/UCY
   goal_radius: 2.0
   lbfgs_max_iter: 100

@@ -104,7 +104,8 @@ def model_from_dict(data: Any, path: Any = "<dict>", map_location: str | torch.d
     if "pred_len" in cfg and "horizon" not in cfg:  # files written before 0.3 named the horizon pred_len
         cfg = {("horizon" if k == "pred_len" else k): v for k, v in cfg.items()}
     try:
-        model = HumanIntentModel(**cfg)
+        # files written before the standing regime existed have no "stationary" key: they have no regime
+        model = HumanIntentModel(**{"stationary": False, **cfg})
     except (TypeError, ValueError) as e:
         raise _fail(path, f"invalid config: {e}") from None
     expected = model.state_dict()

@@ -1,6 +1,6 @@
 """Lightning training of :class:`~gsc_torch.models.human.HumanIntentModel`.
 
-Fitting happens in two parts:
+Fitting happens in three parts:
 
 1. **Initialisation** (:meth:`HumanIntentLightningModule.setup`, every rank on the full training
    set, deterministic): the intention offsets by k-means of the heading-frame residuals per unit
@@ -10,6 +10,9 @@ Fitting happens in two parts:
    holds a shard of the windows; its loss is ``(shard NLL) * world_size / (global windows x
    steps)``, so the gradient that DDP averages is exactly the full-batch gradient, and the value
    every rank hands to L-BFGS is the global loss (all-reduced), so the line searches agree.
+3. **The standing regime** (``stationary=True``; :meth:`HumanIntentLightningModule.on_train_epoch_end`,
+   every rank on the full training set, deterministic): its 3 scalars by the NLL of the whole
+   mixture with the modes fixed (:func:`gsc_torch.models.human.fit_standing_regime`).
 """
 
 from __future__ import annotations
@@ -24,7 +27,15 @@ import torch
 from lightning.fabric.utilities.data import AttributeDict
 
 from ..mixture import GaussianMixture
-from ..models.human import HumanIntentModel, TrainingStatistics, fit_base_noise, init_modes, mixture_nll, precompute
+from ..models.human import (
+    HumanIntentModel,
+    TrainingStatistics,
+    fit_base_noise,
+    fit_standing_regime,
+    init_modes,
+    mixture_nll,
+    precompute,
+)
 
 __all__ = ["HumanIntentLightningModule", "mixture_metrics", "constant_velocity", "train_human_model"]
 
@@ -104,6 +115,8 @@ class HumanIntentLightningModule(pl.LightningModule):
         hp = self.hparams
         train = datamodule.train
         fit_base_noise(self.model, train.obs, train.fut)
+        for p in self.model.standing_parameters():  # fitted after the modes (on_train_epoch_end), not by the modes' loss
+            p.requires_grad_(False)
         stats = precompute(self.model, train.obs, train.fut)
         init_modes(self.model, stats, torch.Generator().manual_seed(int(hp.seed)), restarts=int(hp.kmeans_restarts))
         self.model.fitted.fill_(True)  # learned from data from here on (the export callback may run before on_fit_end)
@@ -151,7 +164,7 @@ class HumanIntentLightningModule(pl.LightningModule):
         stats = self._batch_stats(batch)
         world = max(1, int(self.trainer.world_size))
         denom = float(batch["num_windows"]) * batch["fut"].shape[1]
-        local = mixture_nll(self.model, stats).sum() * (world / denom)
+        local = mixture_nll(self.model, stats, standing=False).sum() * (world / denom)
         if world > 1:
             total = self.trainer.strategy.reduce(local.detach().clone(), reduce_op="mean")
             loss = local + (total - local).detach()
@@ -159,6 +172,16 @@ class HumanIntentLightningModule(pl.LightningModule):
             loss = local
         self.log("train_nll", loss.detach(), prog_bar=True, on_step=True, on_epoch=False, batch_size=1)
         return loss
+
+    def on_train_epoch_end(self) -> None:
+        """With ``stationary=True``: fit the standing regime on the whole training split, the modes
+        fixed (every rank does the same deterministic fit, as for ``q`` in :meth:`setup`; this
+        hook runs before a monitoring checkpoint callback and before the export)."""
+        if not self.model.stationary:
+            return
+        train = self.trainer.datamodule.train  # type: ignore[attr-defined]  # Lightning sets it
+        with torch.enable_grad():
+            fit_standing_regime(self.model, precompute(self.model, train.obs, train.fut))
 
     def configure_optimizers(self) -> torch.optim.Optimizer:
         return torch.optim.LBFGS(

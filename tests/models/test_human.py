@@ -109,7 +109,7 @@ def test_base_is_the_moment_matched_level_posterior() -> None:
 
 def test_training_nll_equals_mixture_log_density(fitted: HumanIntentModel) -> None:
     obs, fut = synthetic_walks(40, generator=torch.Generator().manual_seed(8))
-    full = HumanIntentModel(**{**fitted.config(), "prune_threshold": 0.0})
+    full = HumanIntentModel(**{**fitted.config(), "prune_threshold": 0.0, "max_modes": fitted.num_modes + 1})  # every component
     full.load_state_dict(fitted.state_dict())
     stats = precompute(full, obs, fut)
     with torch.no_grad():

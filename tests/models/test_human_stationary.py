@@ -145,7 +145,7 @@ def test_the_fit_learns_the_standing_regime_where_people_stand() -> None:
         held_out[stationary] = float(-m.predict(test_obs).log_prob(flat).mean())
         if stationary:
             assert float(m.hyperparameters()["stationary_q"]) < m.q_init  # a standing walker drifts far less
-    assert held_out[True] < held_out[False] - 2.0, held_out  # measured: -42.8 -> -47.8 nats per window
+    assert held_out[True] < held_out[False] - 2.0, held_out
 
 
 def test_standing_checkpoint_round_trip_and_older_configs_load(tmp_path: Path) -> None:
@@ -167,9 +167,10 @@ def test_standing_checkpoint_round_trip_and_older_configs_load(tmp_path: Path) -
     assert not load_checkpoint(tmp_path / "old.pt").stationary
 
 
-def test_without_the_option_the_model_has_no_standing_regime() -> None:
-    m = HumanIntentModel()
-    assert not m.stationary and m.parameter_count() == 166
+def test_the_regime_is_on_by_default_and_can_be_turned_off() -> None:
+    assert HumanIntentModel().stationary and HumanIntentModel().parameter_count() == 169
+    m = HumanIntentModel(stationary=False)
+    assert not m.stationary and m.parameter_count() == 166 and m.standing_parameters() == []
     with pytest.raises(RuntimeError, match="stationary=False"):
         m.stationary_kernels(8, 12)
     with pytest.raises(ValueError, match="stationary_q"):

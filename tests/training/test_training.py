@@ -86,7 +86,7 @@ def test_loss_is_the_full_batch_mixture_nll_and_shards_add_up() -> None:
         # two shards (every other window): per-window terms, so the shard sums add up to the full one
         halves = sum(mixture_nll(m, precompute(m, dm.train_obs[r::2], dm.train_fut[r::2])).sum() for r in (0, 1))
         # and the training NLL is the model's own mixture density of the futures
-        gm = HumanIntentModel(**{**m.config(), "prune_threshold": 0.0})
+        gm = HumanIntentModel(**{**m.config(), "prune_threshold": 0.0, "max_modes": m.num_modes + 1})  # every component
         gm.load_state_dict(m.state_dict())
         flat = torch.cat([dm.train_fut[..., 0], dm.train_fut[..., 1]], -1)
         ref = -gm.predict(dm.train_obs).log_prob(flat).sum()
@@ -297,3 +297,16 @@ def test_cli_fit_end_to_end_writes_checkpoint(tmp_path: Path) -> None:
     assert model.checkpoint_meta["test_scenes"] == ["zara1"]
     assert model.scene_goals == {}
     assert "val_min_ade" in (run / "metrics.csv").read_text()
+
+
+def test_lightning_fit_with_the_standing_regime_keeps_the_modes_and_fits_the_regime() -> None:
+    dm = TrajectoryDataModule(source="synthetic", synthetic_size=400, test_scene=None)
+    plain, _ = train_human_model(dm, max_epochs=1, trainer_kwargs=QUIET, lbfgs_max_iter=10, stationary=False)
+    standing, _ = train_human_model(dm, max_epochs=1, trainer_kwargs=QUIET, lbfgs_max_iter=10)
+    for a, b in zip(plain.mode_parameters(), standing.mode_parameters()):
+        assert torch.equal(a, b)  # the regime is fitted after the modes and does not move them
+    hp = standing.hyperparameters()
+    assert float(hp["stationary_bias"]) != -1.0 and float(hp["stationary_temperature"]) != 1.0  # moved from the initial values
+    flat = torch.cat([dm.train.fut[..., 0], dm.train.fut[..., 1]], -1)
+    nll = [float(-m.predict(dm.train.obs).log_prob(flat).mean()) for m in (plain, standing)]
+    assert nll[1] < nll[0]

@@ -1,6 +1,15 @@
 """The human intent model: GP mixture (:mod:`.model`), its fitting (:mod:`.fitting`), the online tracker (:mod:`.tracker`)."""
 
-from .fitting import TrainingStatistics, base_nll, fit_base_noise, fit_human_model, init_modes, mixture_nll, precompute
+from .fitting import (
+    TrainingStatistics,
+    base_nll,
+    fit_base_noise,
+    fit_human_model,
+    fit_standing_regime,
+    init_modes,
+    mixture_nll,
+    precompute,
+)
 from .model import NUM_FEATURES, BasePrediction, HumanFrame, HumanIntentModel
 from .tracker import HumanIntentTracker
 
@@ -14,6 +23,7 @@ __all__ = [
     "base_nll",
     "fit_base_noise",
     "fit_human_model",
+    "fit_standing_regime",
     "init_modes",
     "mixture_nll",
     "precompute",

@@ -13,7 +13,9 @@ learned parameters enter each mode's covariance as a scale and a rank-one term,
   over the heading-frame residuals of the training futures per unit speed, weights by their
   frequencies.
 * :func:`mixture_nll`: ``-sum_windows log sum_k w_k N(future | mu_k, Sigma_k)``, exact.
-* :func:`fit_human_model`: both, then full-batch L-BFGS (:func:`gsc_torch.models.fitting.minimize`) on the mean NLL per window and step.
+* :func:`fit_standing_regime`: with ``stationary=True``, the standing regime's 3 scalars by the NLL
+  of the whole mixture, the modes fixed.
+* :func:`fit_human_model`: both, then full-batch L-BFGS (:func:`gsc_torch.models.fitting.minimize`) on the mean NLL per window and step, then the standing regime.
 """
 
 from __future__ import annotations
@@ -28,7 +30,16 @@ from ..fitting import minimize
 from ..human_kmeans import kmeans
 from .model import HumanIntentModel
 
-__all__ = ["TrainingStatistics", "base_nll", "fit_base_noise", "precompute", "init_modes", "mixture_nll", "fit_human_model"]
+__all__ = [
+    "TrainingStatistics",
+    "base_nll",
+    "fit_base_noise",
+    "precompute",
+    "init_modes",
+    "mixture_nll",
+    "fit_standing_regime",
+    "fit_human_model",
+]
 
 
 class TrainingStatistics(NamedTuple):
@@ -139,8 +150,20 @@ def init_modes(
     return res.assignment
 
 
-def mixture_nll(model: HumanIntentModel, stats: TrainingStatistics) -> torch.Tensor:
-    """``(N,)`` exact negative log density of each training future under the model's mixture."""
+def mixture_nll(model: HumanIntentModel, stats: TrainingStatistics, standing: bool | None = None) -> torch.Tensor:
+    """``(N,)`` exact negative log density of each training future under the model's mixture.
+
+    ``standing`` (default: ``model.stationary``) includes the standing regime; ``False`` scores the
+    intention modes alone (their own fit, which the regime does not change).
+    """
+    lc = _mode_log_terms(model, stats)
+    if model.stationary if standing is None else standing:
+        return _with_standing(model, stats, lc)
+    return -torch.logsumexp(lc, -1)
+
+
+def _mode_log_terms(model: HumanIntentModel, stats: TrainingStatistics) -> torch.Tensor:
+    """``(N x K)`` ``log w_k + log N(future | mode k)`` of the intention modes."""
     T = stats.resid.shape[-1]
     off = torch.einsum("bij,ktj->bkti", stats.rotation, model.offsets[:, :T]) * stats.speed[:, None, None, None]  # N K T 2
     e = stats.resid[:, None] - torch.einsum("bcst,bktc->bkcs", stats.whiten, off)  # N K 2 T
@@ -153,14 +176,38 @@ def mixture_nll(model: HumanIntentModel, stats: TrainingStatistics) -> torch.Ten
     maha = (e.pow(2).sum(-1) - beta * dot.pow(2) / den) / g
     logdet = 2.0 * stats.half_logdet[:, None] + den.log() + T * g.log()
     lc = -0.5 * (maha + logdet).sum(-1) - T * LOG_2PI  # N K (two channels)
-    logw = model.mode_logits(stats.features)
-    if model.stationary:
-        if stats.obs is None or stats.fut is None or stats.moving_evidence is None:
-            raise ValueError("the standing regime needs TrainingStatistics from precompute (obs, fut, moving_evidence)")
-        odds, lc_s = _stationary_log_density(model, stats.obs, stats.fut, stats.moving_evidence)
-        logw = torch.cat([logw + torch.nn.functional.logsigmoid(-odds)[:, None], torch.nn.functional.logsigmoid(odds)[:, None]], -1)
-        lc = torch.cat([lc, lc_s[:, None]], -1)
-    return -torch.logsumexp(logw + lc, -1)
+    return model.mode_logits(stats.features) + lc
+
+
+def _with_standing(model: HumanIntentModel, stats: TrainingStatistics, mode_terms: torch.Tensor) -> torch.Tensor:
+    """``(N,)`` the NLL of the whole mixture given the modes' ``(N x K)`` log terms."""
+    if stats.obs is None or stats.fut is None or stats.moving_evidence is None:
+        raise ValueError("the standing regime needs TrainingStatistics from precompute (obs, fut, moving_evidence)")
+    odds, lc_s = _stationary_log_density(model, stats.obs, stats.fut, stats.moving_evidence)
+    f = torch.nn.functional.logsigmoid
+    return -torch.logsumexp(torch.cat([mode_terms + f(-odds)[:, None], (f(odds) + lc_s)[:, None]], -1), -1)
+
+
+def fit_standing_regime(model: HumanIntentModel, stats: TrainingStatistics, max_iter: int = 100) -> list[float]:
+    """Fit the standing regime's 3 scalars (:meth:`HumanIntentModel.standing_parameters`) by the NLL
+    of the whole mixture, the intention modes fixed (their log terms are computed once).
+
+    Returns the loss (NLL per window and step) at every evaluation; ``[]`` without the regime.
+    """
+    params = model.standing_parameters()
+    if not params:
+        return []
+    with torch.no_grad():
+        terms = _mode_log_terms(model, stats)
+    n = float(terms.shape[0] * stats.resid.shape[-1])
+    flags = [p.requires_grad for p in params]
+    for p in params:
+        p.requires_grad_(True)
+    try:
+        return minimize(lambda: _with_standing(model, stats, terms).sum() / n, params, max_iter=max_iter)
+    finally:  # frozen again outside this fit (DDP must not wait for gradients the modes' loss never gives them)
+        for p, f in zip(params, flags):
+            p.requires_grad_(f)
 
 
 def _stationary_log_density(
@@ -224,6 +271,7 @@ def fit_human_model(
     stats = precompute(model, obs, fut)
     init_modes(model, stats, generator)
     n = float(obs.shape[0] * fut.shape[1])
-    losses += minimize(lambda: mixture_nll(model, stats).sum() / n, model.mode_parameters(), max_iter=max_iter, steps=steps)
+    losses += minimize(lambda: mixture_nll(model, stats, standing=False).sum() / n, model.mode_parameters(), max_iter=max_iter, steps=steps)
+    losses += fit_standing_regime(model, stats)
     model.fitted.fill_(True)
     return losses

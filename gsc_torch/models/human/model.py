@@ -27,15 +27,16 @@ acceleration of a quadratic fit to the prefix): ``w = softmax(W phi + b)``. Offs
 variances and the head are fitted together by the mixture NLL of the true futures given the
 prefixes (:mod:`gsc_torch.models.human.fitting`, full-batch L-BFGS).
 
-**The standing regime (``stationary=True``, off by default).** Beside the moving GP, a second GP
+**The standing regime (``stationary=True``, the default).** Beside the moving GP, a second GP
 explains the prefix: nearly constant *position* (the same initial position prior, a Wiener process
 of intensity ``q_s`` instead of a random velocity, the same noise levels), the interacting-multiple-
 model idea of target tracking. It adds one component: mean the current position, covariance the
 level-averaged posterior of that GP (so a standing walker is not held to the moving GP's floor,
 which at 4.8 s is metres wide). Its weight is the Bayesian comparison of the two GPs on the prefix,
 ``logit w_s = b + t (log p(z | standing) - log p(z | moving))`` with the levels marginalised; the
-intention modes share ``1 - w_s``. ``q_s``, ``b`` and ``t`` (3 scalars) are fitted with the modes by
-the mixture NLL (:meth:`stationary_component`).
+intention modes share ``1 - w_s``. ``q_s``, ``b`` and ``t`` (3 scalars) are fitted after the modes,
+by the NLL of the whole mixture with the modes fixed, so the moving part of the model is the model
+without the regime (:meth:`stationary_component`).
 
 **Goal modes (off unless asked for).** With a goal set (``goals`` or a ``scene`` whose goals were stored), goal-directed modes are added
 as before: moving at the current speed towards goal ``g`` (velocity blended with time constant
@@ -150,7 +151,8 @@ class HumanIntentModel(nn.Module):
         min_speed: below this speed (m/s) the heading says nothing about goals, and walkers
             below it do not shape the mode offsets at initialisation.
         goal_blend_time: seconds over which a goal mode turns towards its goal.
-        stationary: add the standing regime (one more component; see the module docstring).
+        stationary: the standing regime (one more component; see the module docstring);
+            ``False`` gives the model without it (checkpoints written before it existed).
         stationary_q: initial intensity ``q_s`` of its Wiener process (m²/s), fitted.
 
     Example:
@@ -182,7 +184,7 @@ class HumanIntentModel(nn.Module):
         prune_threshold: float = 1e-3,
         min_speed: float = 0.2,
         goal_blend_time: float = 1.5,
-        stationary: bool = False,
+        stationary: bool = True,
         stationary_q: float = 1e-3,
     ) -> None:
         super().__init__()
@@ -242,8 +244,7 @@ class HumanIntentModel(nn.Module):
     def config(self) -> dict[str, Any]:
         """The constructor arguments as plain values (for checkpoints and Lightning).
 
-        The standing regime's two settings are included only when it is on, so a model without
-        it writes the same checkpoint as before the option existed."""
+        ``stationary_q`` is included only when the standing regime is on."""
         cfg = dict(
             obs_len=self.obs_len,
             horizon=self.horizon,
@@ -258,8 +259,9 @@ class HumanIntentModel(nn.Module):
             min_speed=self.min_speed,
             goal_blend_time=self.goal_blend_time,
         )
+        cfg["stationary"] = self.stationary
         if self.stationary:
-            cfg.update(stationary=True, stationary_q=self.stationary_q_init)
+            cfg["stationary_q"] = self.stationary_q_init
         return cfg
 
     def hyperparameters(self) -> dict[str, torch.Tensor]:
@@ -280,16 +282,18 @@ class HumanIntentModel(nn.Module):
         return out
 
     def mode_parameters(self) -> list[nn.Parameter]:
-        """The parameters fitted by the mixture NLL (offsets, kick variances, weight head; with
-        ``stationary``, the standing regime's intensity, prior odds and evidence temperature)."""
-        ps = [self.offsets, self.log_kick, self.log_scale, self.head_weight, self.head_bias]
-        if self.stationary:
-            ps += [self.log_stationary_q, self.stationary_bias, self.log_stationary_temp]
-        return ps
+        """The parameters of the intention modes, fitted by the modes' mixture NLL (offsets, kick
+        variances, covariance scales, weight head)."""
+        return [self.offsets, self.log_kick, self.log_scale, self.head_weight, self.head_bias]
+
+    def standing_parameters(self) -> list[nn.Parameter]:
+        """The standing regime's intensity, prior odds and evidence temperature (empty without it),
+        fitted after the modes, which stay fixed (:func:`~gsc_torch.models.human.fit_standing_regime`)."""
+        return [self.log_stationary_q, self.stationary_bias, self.log_stationary_temp] if self.stationary else []
 
     def parameter_count(self) -> int:
-        """Fitted scalars: ``q`` plus :meth:`mode_parameters`."""
-        return 1 + sum(p.numel() for p in self.mode_parameters())
+        """Fitted scalars: ``q`` plus :meth:`mode_parameters` plus :meth:`standing_parameters`."""
+        return 1 + sum(p.numel() for p in self.mode_parameters() + self.standing_parameters())
 
     def _apply(self, fn, recurse=True):  # type: ignore[no-untyped-def]
         self._solve_cache = {}
@@ -583,7 +587,8 @@ class HumanIntentModel(nn.Module):
         Bayesian model comparison of the two GPs on the prefix,
         ``logit w_s = b + t (log p(z | standing) - log p(z | moving))``, the exact evidences with
         the noise levels marginalised; ``q_s``, the prior odds ``b`` and the temperature ``t`` are
-        fitted by the mixture NLL of the futures (``t = 1`` is exact Bayes with prior odds ``e^b``).
+        fitted by the mixture NLL of the futures with the modes fixed (``t = 1`` is exact Bayes with
+        prior odds ``e^b``).
 
         Args:
             obs: ``(B x T_obs x 2)`` the prefix (``NaN`` rows missing).
