@@ -38,7 +38,7 @@ if multi_rows:
     f = pooled_multi["failure"]
     multi = (
         f"Both beliefs multimodal (the paper's case): {pooled_multi['n']:,} of the {pooled_all['n']:,} episodes "
-        f"({100 * pooled_multi['n'] / pooled_all['n']:.0f} %); on that subset C_CSC {100 * f['mean_a']:.1f} %, "
+        f"({100 * pooled_multi['n'] / pooled_all['n']:.1f} %); on that subset C_CSC {100 * f['mean_a']:.1f} %, "
         f"C_GSC {100 * f['mean_b']:.1f} %, Δ {100 * f['diff']:+.1f} [{100 * f['low']:+.1f}, {100 * f['high']:+.1f}] points, "
         f"p = {f['p_value']:.2g}."
     )
