@@ -138,8 +138,28 @@ def time_update(model, repeats: int = 2000, with_goals: bool = True) -> dict[str
     return {"update_us": 1e6 * statistics.median(times), "predict_us": 1e6 * statistics.median(full)}
 
 
+def time_batched(model, agents: int, repeats: int = 20) -> float:
+    """Median seconds of one tracker update for ``agents`` walkers at once (no goals)."""
+    from gsc_torch.models import HumanIntentTracker
+
+    g = torch.Generator().manual_seed(0)
+    velocity = torch.randn(agents, 2, generator=g)
+    pos = torch.randn(agents, 2, generator=g) * 10
+    tr = HumanIntentTracker(model, num_agents=agents)
+    times = []
+    with torch.no_grad():
+        for i in range(repeats + 10):  # the first 8 fill the window
+            pos = pos + 0.4 * velocity + 0.02 * torch.randn(agents, 2, generator=g)
+            t0 = time.perf_counter()
+            tr.update(pos)
+            if i >= 10:
+                times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
 def print_update_times(model) -> None:
-    """The tracker's per-step update at B = 1, without goals (the shipped checkpoints) and with 4."""
+    """The tracker's per-step update at B = 1, without goals (the shipped checkpoints) and with 4,
+    and its throughput for many agents at once."""
     print()
     for with_goals in (False, True):
         t = time_update(model, with_goals=with_goals)
@@ -147,6 +167,9 @@ def print_update_times(model) -> None:
             f"Per-step update (HumanIntentTracker, B=1, {'4 goals' if with_goals else 'no goals'}, 8 obs, 12 ahead): "
             f"median {t['update_us']:.0f} us; full predict() for comparison: {t['predict_us']:.0f} us"
         )
+    for agents in (256, 4096):
+        sec = time_batched(model, agents)
+        print(f"Batched update (HumanIntentTracker, B={agents}, no goals): median {1e3 * sec:.1f} ms, {agents / sec:,.0f} agents/s")
 
 
 def per_step_rows(model, obs: torch.Tensor, levels: torch.Tensor, nominal=(0.3935, 0.8647)) -> dict[str, list[float]]:
