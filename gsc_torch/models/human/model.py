@@ -712,26 +712,42 @@ class HumanIntentModel(nn.Module):
         resolved = self._resolve_goals(goals, goal_prior, scene)
         with torch.no_grad():
             base = self.base(obs, T)
-            logw, mean, cov = self.components(base, T)
+            logw, mean = self.mode_logits(base.features), self.mode_means(base, T)
+            c_s = None
             if self.stationary:
                 assert base.log_evidence is not None
                 odds, m_s, c_s = self.stationary_component(obs, base.log_evidence, T)
                 logw = torch.cat([logw + torch.nn.functional.logsigmoid(-odds)[:, None], torch.nn.functional.logsigmoid(odds)[:, None]], -1)
                 mean = torch.cat([mean, m_s[:, None]], 1)
-                cov = torch.cat([cov, c_s[:, None]], 1)
             if resolved is not None:
                 g, lp = resolved
                 post = self._goal_log_posterior(base.frame, g, lp)
                 G = g.shape[0]
                 gm = self._goal_means(base.frame, g, self.future_times(T))
                 mean = torch.cat([mean, gm], 1)
-                cov = torch.cat([cov, cov[:, :1].expand(-1, G, -1, -1, -1)], 1)
                 logw = torch.cat([logw + post[:, -1:], post[:, :G]], -1)
             logits, keep = self._prune(logw)
             B = mean.shape[0]
             mean = mean.gather(1, keep[..., None, None].expand(B, -1, T, 2))
-            cov = cov.gather(1, keep[..., None, None, None].expand(B, -1, 2, T, T))
+            cov = self._kept_covariances(base, keep, T, c_s)
         return logits, mean, cov
+
+    def _kept_covariances(self, base: BasePrediction, keep: torch.Tensor, horizon: int, standing: torch.Tensor | None) -> torch.Tensor:
+        """``(B x M x 2 x T x T)`` covariances of the kept components ``keep (B x M)`` only (the
+        same elementwise arithmetic as :meth:`components`, without forming the others): intention
+        mode ``k < K``: ``g_k C + beta_k tau tau^T``; ``K`` with the standing regime: its covariance;
+        goal modes: mode 0's."""
+        K = self.num_modes
+        first_goal = K + (1 if standing is not None else 0)
+        mode = torch.where(keep < K, keep, torch.zeros_like(keep))  # goal modes use mode 0's covariance
+        tau = self.future_times(horizon)
+        scale = self.covariance_scale()[mode][..., None, None, None]
+        beta = self.kick_variance(base.frame.speed).gather(1, mode)
+        cov = scale * base.cov[:, None] + beta[..., None, None, None] * (tau[:, None] * tau[None, :])
+        if standing is not None:
+            is_standing = ((keep >= K) & (keep < first_goal))[..., None, None, None]
+            cov = torch.where(is_standing, standing[:, None], cov)
+        return cov
 
     def _prune(self, logw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Normalise, prune below ``prune_threshold``, keep the top ``max_modes``."""
