@@ -784,5 +784,6 @@ class HumanIntentModel(nn.Module):
     def extra_repr(self) -> str:
         return (
             f"num_modes={self.num_modes}, q={float(self.kernel.q.detach()):.4g}, r_levels={len(self.r_levels)}, max_modes={self.max_modes}, "
+            f"stationary={self.stationary}, "
             f"scenes_with_goals={sorted(self.scene_goals)}"
         )
