@@ -106,6 +106,7 @@ class HumanIntentLightningModule(pl.LightningModule):
         self.save_hyperparameters(ignore=["model"])  # the model's own settings live in its config
         self.model = model if model is not None else HumanIntentModel()
         self._stats: tuple[int, tuple[int, ...], TrainingStatistics] | None = None
+        self._split_stats: TrainingStatistics | None = None  # set by fit_statistics
         self.fit_seconds: float = 0.0
         self._fit_start = 0.0
 
@@ -118,6 +119,7 @@ class HumanIntentLightningModule(pl.LightningModule):
         for p in self.model.standing_parameters():  # fitted after the modes (on_train_epoch_end), not by the modes' loss
             p.requires_grad_(False)
         stats = precompute(self.model, train.obs, train.fut)
+        self._split_stats = stats  # the whole split's constants, for the standing regime's fit after the modes
         init_modes(self.model, stats, torch.Generator().manual_seed(int(hp.seed)), restarts=int(hp.kmeans_restarts))
         self.model.fitted.fill_(True)  # learned from data from here on (the export callback may run before on_fit_end)
         if int(hp.num_goals) <= 0:
@@ -179,9 +181,10 @@ class HumanIntentLightningModule(pl.LightningModule):
         hook runs before a monitoring checkpoint callback and before the export)."""
         if not self.model.stationary:
             return
-        train = self.trainer.datamodule.train  # type: ignore[attr-defined]  # Lightning sets it
+        if self._split_stats is None:
+            raise RuntimeError("the standing regime's fit needs fit_statistics (setup) to have run")
         with torch.enable_grad():
-            fit_standing_regime(self.model, precompute(self.model, train.obs, train.fut))
+            fit_standing_regime(self.model, self._split_stats)
 
     def configure_optimizers(self) -> torch.optim.Optimizer:
         return torch.optim.LBFGS(

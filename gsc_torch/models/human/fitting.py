@@ -184,8 +184,7 @@ def _with_standing(model: HumanIntentModel, stats: TrainingStatistics, mode_term
     if stats.obs is None or stats.fut is None or stats.moving_evidence is None:
         raise ValueError("the standing regime needs TrainingStatistics from precompute (obs, fut, moving_evidence)")
     odds, lc_s = _stationary_log_density(model, stats.obs, stats.fut, stats.moving_evidence)
-    f = torch.nn.functional.logsigmoid
-    return -torch.logsumexp(torch.cat([mode_terms + f(-odds)[:, None], (f(odds) + lc_s)[:, None]], -1), -1)
+    return -torch.logsumexp(model.with_standing_weight(mode_terms, odds, lc_s), -1)
 
 
 def fit_standing_regime(model: HumanIntentModel, stats: TrainingStatistics, max_iter: int = 100) -> list[float]:
@@ -225,16 +224,14 @@ def _stationary_log_density(
     general path (:meth:`HumanIntentModel.stationary_component` and a factorisation per window).
     """
     T = fut.shape[1]
-    mean_j, _, _, ll, valid = model.condition(obs, T, kind="stationary")
-    if not bool(valid.all()):
+    if bool(torch.isnan(obs).any()):
         odds, m_s, c_s = model.stationary_component(obs, moving_evidence, T)
         L = torch.linalg.cholesky(c_s)  # N 2 T T
         e_s = torch.linalg.solve_triangular(L, (fut - m_s).transpose(-1, -2)[..., None], upper=False)[..., 0]
         return odds, -0.5 * e_s.pow(2).sum((-1, -2)) - L.diagonal(dim1=-2, dim2=-1).log().sum((-1, -2)) - T * LOG_2PI
-    J = ll.shape[-1]
+    mean_j, _, _, ll, _ = model.condition(obs, T, kind="stationary")
     w = torch.softmax(ll, -1)  # N J
-    evidence = torch.logsumexp(ll, -1) - math.log(J)
-    odds = model.stationary_bias + model.log_stationary_temp.exp() * (evidence - moving_evidence)
+    odds = model.standing_log_odds(torch.logsumexp(ll, -1) - math.log(ll.shape[-1]), moving_evidence)
     q = model.log_stationary_q.exp()
     tau = model.future_times(T)
     r = model.level_r

@@ -570,11 +570,8 @@ class HumanIntentModel(nn.Module):
     def components(self, base: BasePrediction, horizon: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``logits (B x K)``, ``mean (B x K x T x 2)``, ``cov (B x K x 2 x T x T)`` of the intention modes
         (``g_k C + (a_k + b_k s²) tau tau^T``)."""
-        tau = self.future_times(horizon)
-        beta = self.kick_variance(base.frame.speed)
-        scale = self.covariance_scale()[None, :, None, None, None]
-        cov = scale * base.cov[:, None] + beta[..., None, None, None] * (tau[:, None] * tau[None, :])
-        return self.mode_logits(base.features), self.mode_means(base, horizon), cov
+        every = torch.arange(self.num_modes, device=base.cov.device).expand(base.cov.shape[0], -1)
+        return self.mode_logits(base.features), self.mode_means(base, horizon), self._kept_covariances(base, every, horizon, None)
 
     # ------------------------------------------------------------------ the standing regime
     def stationary_component(
@@ -597,8 +594,18 @@ class HumanIntentModel(nn.Module):
         """
         mean_j, cov_j, _, ll, _ = self.condition(obs, horizon, kind="stationary")
         _, evidence, mean, cov, _ = self._level_average(ll, mean_j, cov_j)
-        log_odds = self.stationary_bias + self.log_stationary_temp.exp() * (evidence - moving_evidence)
-        return log_odds, mean, cov
+        return self.standing_log_odds(evidence, moving_evidence), mean, cov
+
+    def standing_log_odds(self, evidence: torch.Tensor, moving_evidence: torch.Tensor) -> torch.Tensor:
+        """``logit w_s = b + t (evidence - moving_evidence)`` from the two GPs' log evidences ``(B,)``."""
+        return self.stationary_bias + self.log_stationary_temp.exp() * (evidence - moving_evidence)
+
+    @staticmethod
+    def with_standing_weight(mode_terms: torch.Tensor, log_odds: torch.Tensor, standing_term: torch.Tensor) -> torch.Tensor:
+        """``(B x (K+1))``: the modes' log terms ``(B x K)`` scaled by ``1 - w_s``, then the standing
+        component's ``(B,)`` scaled by ``w_s`` (log weights, or log weights plus log densities)."""
+        f = torch.nn.functional.logsigmoid
+        return torch.cat([mode_terms + f(-log_odds)[:, None], (f(log_odds) + standing_term)[:, None]], -1)
 
     # ------------------------------------------------------------------ goals
     def _goal_means(self, fr: HumanFrame, goals: torch.Tensor, tau_fut: torch.Tensor) -> torch.Tensor:
@@ -717,7 +724,7 @@ class HumanIntentModel(nn.Module):
             if self.stationary:
                 assert base.log_evidence is not None
                 odds, m_s, c_s = self.stationary_component(obs, base.log_evidence, T)
-                logw = torch.cat([logw + torch.nn.functional.logsigmoid(-odds)[:, None], torch.nn.functional.logsigmoid(odds)[:, None]], -1)
+                logw = self.with_standing_weight(logw, odds, torch.zeros_like(odds))
                 mean = torch.cat([mean, m_s[:, None]], 1)
             if resolved is not None:
                 g, lp = resolved
