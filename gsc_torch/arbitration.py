@@ -452,12 +452,12 @@ class GSCArbiter(Arbiter):
             origin = mu_r[:, :1]  # 2 1 C P
             m = (mu_r - origin) + shift
             lw = _log_softmax0(top)
-            S = k  # starts: every kept mean; points as columns (start-major), params repeated
-            rep = lambda t: t.repeat(*([1] * (t.dim() - 1)), S)  # noqa: E731
-            params = _cols_params(rep(lw), rep(m[0]), rep(m[1]), rep(cov[0]), rep(cov[1]), rep(cov[2]))
+            S = k  # starts: every kept mean; points as columns (start-major), params shared by a problem's starts
+            params = _cols_params(lw, m[0], m[1], cov[0], cov[1], cov[2])
             x1, x2 = (t.transpose(0, 1).reshape(C, S * P) for t in m.unbind(0))  # column s P + p: start s of p
             run = (used & ~stop).reshape(S * P)  # the kept starts of problems that do not stop
-            x1, x2, log_prob, _ = _cols_search(x1, x2, params, max_iter=self.max_iter, tol=_tol(self.tol, top.dtype), run=run)
+            tol = _tol(self.tol, top.dtype)
+            x1, x2, log_prob, _ = _cols_search(x1, x2, params, max_iter=self.max_iter, tol=tol, run=run, repeat=S)
             log_prob = log_prob.reshape(S, P).masked_fill(~used, float("-inf"))
             best = _argmax0(log_prob)  # P
             pick = lambda t: t.reshape(C, S, P).gather(1, best.expand(C, 1, P)).squeeze(1)  # noqa: E731

@@ -90,6 +90,9 @@ class _Params(NamedTuple):
     p11: torch.Tensor | None = None
     p12: torch.Tensor | None = None
     p22: torch.Tensor | None = None
+    # prec is exactly symmetric (eagerly checked): its transpose, LAPACK's column-major output
+    # read row-major, is the same matrix as a contiguous view (no copy per step)
+    sym: bool = False
 
 
 def _params(mu: torch.Tensor, tril: torch.Tensor, lw: torch.Tensor) -> _Params:
@@ -99,11 +102,13 @@ def _params(mu: torch.Tensor, tril: torch.Tensor, lw: torch.Tensor) -> _Params:
         i21 = -l21 * i11 * i22  # L^{-1} = [[i11, 0], [i21, i22]], P = L^{-T} L^{-1}
         m1, m2 = mu.unbind(-1)
         return _Params(lw, m1=m1, m2=m2, p11=i11 * i11 + i21 * i21, p12=i21 * i22, p22=i22 * i22)
-    return _Params(lw, mu=mu, prec=torch.cholesky_inverse(tril))
+    prec = torch.cholesky_inverse(tril)
+    sym = not _is_tracing() and prec.mT.is_contiguous() and torch.equal(prec, prec.mT)
+    return _Params(lw, mu=mu, prec=prec, sym=sym)
 
 
 def _map(fn: Callable[[torch.Tensor], torch.Tensor], p: _Params) -> _Params:
-    return _Params(*(None if t is None else fn(t) for t in p))  # type: ignore[arg-type]  # lw is never None
+    return _Params(*(fn(t) if isinstance(t, torch.Tensor) else t for t in p))  # type: ignore[arg-type]  # lw is never None
 
 
 def _terms(x: torch.Tensor, p: _Params) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
@@ -142,7 +147,8 @@ def _step_terms(x: torch.Tensor, p: _Params, lp: torch.Tensor, q: tuple[torch.Te
     assert p.prec is not None
     C, n = x.shape[-2], x.shape[-1]
     w = r.squeeze(-1)  # ... S K: the responsibility sums as (batched) matrix products
-    A = (w @ p.prec.flatten(-3)).unflatten(-1, (C, n, n))  # ... S C n n
+    prec = p.prec.mT if p.sym else p.prec  # the same values; row-major (a view) where symmetric
+    A = (w @ prec.flatten(-3)).unflatten(-1, (C, n, n))  # ... S C n n
     g = (r.unsqueeze(-1) * q[0]).sum(-3)  # ... S C n
     LA, _ = torch.linalg.cholesky_ex(A)
     return cholesky_solve(g.unsqueeze(-1), LA).squeeze(-1)
@@ -202,13 +208,12 @@ def _mode_search_2x2(
     loc = cols(mixture.loc_blocks - origin.reshape(*batch, 1, C, 2))  # K C 2 P
     x = loc if starts is None else cols(starts.reshape(*starts.shape[:-1], C, 2).expand(*batch, -1, C, 2))
     S = x.shape[0]
-    rep = lambda t: t.repeat(*([1] * (t.dim() - 1)), S)  # noqa: E731  (column s P + p: start s of p)
     lw = cols(mixture.log_weights)
     b = 0.5 * (cov[:, :, 1] + cov[:, :, 2])
-    p = _cols_params(rep(lw), rep(loc[:, :, 0]), rep(loc[:, :, 1]), rep(cov[:, :, 0]), rep(b), rep(cov[:, :, 3]))
-    x1, x2 = (x[:, :, i].transpose(0, 1).reshape(C, S * P) for i in (0, 1))
+    p = _cols_params(lw, loc[:, :, 0], loc[:, :, 1], cov[:, :, 0], b, cov[:, :, 3])  # shared by the S starts
+    x1, x2 = (x[:, :, i].transpose(0, 1).reshape(C, S * P) for i in (0, 1))  # column s P + p: start s of p
     tol = (1e-9 if mixture.dtype == torch.float64 else 1e-5) if tol is None else tol
-    x1, x2, log_prob, counts = _cols_search(x1, x2, p, max_iter=max_iter, tol=tol)
+    x1, x2, log_prob, counts = _cols_search(x1, x2, p, max_iter=max_iter, tol=tol, repeat=S)
     modes = torch.stack([x1, x2], -1).reshape(C, S, P, 2).permute(2, 1, 0, 3).reshape(*batch, S, D)
     it = max_iter if _is_tracing() else int(counts.max()) if counts.numel() else 0
     return modes, log_prob.reshape(S, P).t().reshape(*batch, S), it, counts.reshape(S, P).t().reshape(*batch, S)
@@ -489,6 +494,7 @@ def _cols_search(
     tol: float,
     masked: bool | None = None,
     run: torch.Tensor | None = None,
+    repeat: int = 1,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Mean-shift of the points ``x1, x2 (C x N)`` (each column its own mixture, ``p``): the
     modes reached, the log density there ``(N)`` and the iterations of each point ``(N)``.
@@ -498,6 +504,9 @@ def _cols_search(
     point's iterates are the same whether it runs alone, masked or in an active set, eagerly or
     traced (there the first iterations are unrolled, the rest is a ``while_loop``).
     ``run (N)`` bool (eagerly): search only these points (see :func:`_mode_search`).
+    ``repeat``: ``p`` holds ``N / repeat`` columns, shared by the points ``s (N / repeat) + c``
+    (several starts of one mixture): read through broadcast views (eagerly) or gathered, never
+    copied ``repeat`` times on the eager active-set path (the same values as repeated ``p``).
     """
     N = x1.shape[-1]
     traced = _is_tracing()
@@ -505,6 +514,9 @@ def _cols_search(
         masked = traced or N <= 8
     if traced:
         run = None
+    if repeat > 1 and masked:  # a few points, or traced: the parameters repeated, as one column each
+        p = _Cols(*(t.repeat(*([1] * (t.dim() - 1)), repeat) for t in p))
+        repeat = 1
     active = torch.ones(N, dtype=torch.bool, device=x1.device) if run is None or not masked else run.clone()
     counts = torch.zeros(N, dtype=torch.int64, device=x1.device)
     beta = torch.ones(N, dtype=x1.dtype, device=x1.device)
@@ -541,31 +553,56 @@ def _cols_search(
                     break
         return x1, x2, _cols_log_prob(x1, x2, p), counts
     # active set (see _active_set): frozen by a mask, compacted when at most half still moves
+    Q = N // repeat  # the columns of p
+    # the whole set with shared columns: points as (C x repeat x Q), p broadcast as (k x C x 1 x Q)
+    shared = _Cols(p.lw.unsqueeze(1), *(t.unsqueeze(2) for t in p[1:])) if repeat > 1 else p
+    grid = lambda t: t.reshape(*t.shape[:-1], repeat, Q) if repeat > 1 else t  # noqa: E731
+    flat = lambda t: t.reshape(*t.shape[:-2], N) if repeat > 1 else t  # noqa: E731
+
+    def gather(idx: torch.Tensor) -> _Cols:  # the parameters of the points idx
+        col = idx % Q if repeat > 1 else idx
+        return _Cols(*(t[..., col] for t in p))
+
     out1, out2 = x1, x2
     work = torch.arange(N, device=x1.device)
+    whole = True  # the working set is every point, in order (work = arange(N))
     pw, w1, w2 = p, x1, x2
     if run is not None and not bool(run.all()):  # only the points the caller reads
         work = run.nonzero().squeeze(-1)
         w1, w2, beta = x1[:, work], x2[:, work], beta[work]
-        pw = _Cols(*(t[..., work] for t in p))
+        pw, whole = gather(work), False
         active = active[work]
+    all_active = True  # every point of the working set active (no sync needed to know it)
     for it in range(1, max_iter + 1 if work.numel() else 1):
-        s1, s2, beta, m1, m2 = _cols_advance(w1, w2, pw, beta, it > _NEWTON_AFTER)
-        counts = counts.index_add(0, work, active.long())
-        moved = _cols_moving(w1 + m1, w2 + m2, m1, m2, tol)  # the stopping rule of mean-shift
-        w1, w2 = torch.where(active, w1 + s1, w1), torch.where(active, w2 + s2, w2)
+        if whole and repeat > 1:
+            step = _cols_advance(grid(w1), grid(w2), shared, grid(beta), it > _NEWTON_AFTER)
+        else:
+            step = _cols_advance(w1, w2, pw, beta, it > _NEWTON_AFTER)
+        plain = step[0] is step[3]  # the mean-shift increment taken (early iterations)
+        s1, s2, beta, m1, m2 = (flat(t) for t in step) if whole and repeat > 1 else step
+        counts = counts + active if whole else counts.index_add(0, work, active.long())
+        n1, n2 = w1 + m1, w2 + m2
+        moved = _cols_moving(n1, n2, m1, m2, tol)  # the stopping rule of mean-shift
+        if not plain:  # a Newton or stretched increment taken (late iterations)
+            n1, n2 = w1 + s1, w2 + s2
+        w1, w2 = (n1, n2) if all_active else (torch.where(active, n1, w1), torch.where(active, n2, w2))
         active = active & moved
+        all_active = False
         n_active = int(active.sum())
         if n_active == 0:
             break
         if 2 * n_active <= active.numel():
-            out1, out2 = out1.index_copy(-1, work, w1), out2.index_copy(-1, work, w2)
+            out1, out2 = (w1, w2) if whole else (out1.index_copy(-1, work, w1), out2.index_copy(-1, work, w2))
             keep = active.nonzero().squeeze(-1)
             work, w1, w2, beta = work[keep], w1[:, keep], w2[:, keep], beta[keep]
-            pw = _Cols(*(t[..., keep] for t in pw))
+            pw, whole, all_active = gather(work), False, True
             active = torch.ones(keep.numel(), dtype=torch.bool, device=x1.device)
-    out1, out2 = out1.index_copy(-1, work, w1), out2.index_copy(-1, work, w2)
-    return out1, out2, _cols_log_prob(out1, out2, p), counts
+    if whole:
+        out1, out2 = w1, w2
+    else:
+        out1, out2 = out1.index_copy(-1, work, w1), out2.index_copy(-1, work, w2)
+    log_prob = flat(_cols_log_prob(grid(out1), grid(out2), shared)) if repeat > 1 else _cols_log_prob(out1, out2, p)
+    return out1, out2, log_prob, counts
 
 
 # ------------------------------------------------------------------------------------------------
