@@ -601,8 +601,8 @@ def _pair_bytes(human: GaussianMixture, robot: GaussianMixture) -> int:
 def _chunked(fn, human, robot, hold, batch: torch.Size, chunk: int) -> ArbitrationResult:  # type: ignore[no-untyped-def]
     """Run ``fn`` over flat chunks of the broadcast batch, indexing views (no broadcast copies)."""
     human, robot = human.expand(batch), robot.expand(batch)
-    D = human.event_size
-    hold_full = None if hold is None else hold.expand(*batch, D)
+    # a hold keeps its own last dimension (a D-trajectory or a 2-D position; resolve_hold reads it per chunk)
+    hold_full = None if hold is None else hold.expand(*batch, hold.shape[-1])
     n = batch.numel()
     out: dict[str, torch.Tensor] = {}
     for start in range(0, n, chunk):

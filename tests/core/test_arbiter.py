@@ -276,3 +276,19 @@ def test_chunked_equals_single_call(argmax):
         assert torch.allclose(a.double(), b.double(), rtol=1e-10, atol=1e-12), name
     assert torch.allclose(parts.joint.loc, whole.joint.loc) and torch.equal(parts.joint.logits, whole.joint.logits)
     assert parts.joint.batch_shape == (4, 3)
+
+
+@pytest.mark.parametrize("argmax", ["mode", "coefficient"])
+def test_chunked_position_hold(argmax):
+    """A position hold ``(... x 2)`` on trajectories is chunked like a trajectory hold (it used to be
+    expanded to ``D`` before :func:`resolve_hold` saw it, a raw broadcast error)."""
+    h = random_mixture((4, 3), K=3, D=6, blocks=2, spread=0.8)
+    r = random_mixture((3,), K=2, D=6, blocks=2, spread=0.8)
+    pos = torch.randn(4, 1, 2, dtype=torch.float64)
+    whole = GSCArbiter(argmax=argmax, agreement_level=0.5)(h, r, hold=pos)
+    parts = GSCArbiter(argmax=argmax, agreement_level=0.5, chunk_size=5)(h, r, hold=pos)
+    assert 0 < int(whole.stop.sum()) < whole.stop.numel()  # the hold is used, and not everywhere
+    assert torch.equal(parts.stop, whole.stop)
+    assert torch.allclose(parts.command, whole.command, rtol=1e-10, atol=1e-12)
+    traj = GSCArbiter(argmax=argmax, agreement_level=0.5, chunk_size=5)(h, r, hold=pos.repeat_interleave(3, dim=-1))
+    assert torch.equal(traj.command, parts.command)
