@@ -49,7 +49,11 @@ def assert_same_result(got: ArbitrationResult, want: ArbitrationResult, what: st
         else:
             assert_close(a, b, f"{what}: {name}", scale=20)
     assert_close(got.joint.loc, want.joint.loc, f"{what}: joint.loc", scale=20)
-    assert torch.equal(got.joint.logits, want.joint.logits), f"{what}: joint.logits"
+    # the same pairs pruned (-inf) and the kept ones' logits to rounding: inductor's vectorised code
+    # (AVX-512 here) sums in another order, so a float32 logit of a far-apart pair (-24.86) can move by an ulp or few dozen
+    g, w = got.joint.logits, want.joint.logits
+    assert torch.equal(torch.isfinite(g), torch.isfinite(w)), f"{what}: joint.logits pruned pairs differ"
+    assert_close(g.masked_fill(~torch.isfinite(g), 0.0), w.masked_fill(~torch.isfinite(w), 0.0), f"{what}: joint.logits", scale=20)
 
 
 def test_problems_exercise_stop_and_go():
