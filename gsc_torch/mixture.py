@@ -125,11 +125,12 @@ class GaussianMixture:
             raise InvalidMixtureError(f"{cov_name} must have shape (... x K x C x n x n), got {tuple(cov.shape)}")
         if validate_args:
             self._check_shapes(logits, loc, cov, cov_name)
-        batch_shape = torch.broadcast_shapes(logits.shape[:-1], loc.shape[:-2], cov.shape[:-4])
-        K = logits.shape[-1]
-        logits = logits.expand(batch_shape + (K,))
-        loc = loc.expand(batch_shape + loc.shape[-2:])
-        cov = cov.expand(batch_shape + cov.shape[-4:])
+        batch_shape = logits.shape[:-1]
+        if not batch_shape == loc.shape[:-2] == cov.shape[:-4]:  # else nothing to broadcast
+            batch_shape = torch.broadcast_shapes(logits.shape[:-1], loc.shape[:-2], cov.shape[:-4])
+            logits = logits.expand(batch_shape + logits.shape[-1:])
+            loc = loc.expand(batch_shape + loc.shape[-2:])
+            cov = cov.expand(batch_shape + cov.shape[-4:])
         nb = len(batch_shape)
         if validate_args:
             if bool(torch.isnan(logits).any()) or bool(torch.isposinf(logits).any()):
@@ -174,7 +175,7 @@ class GaussianMixture:
     def _fill_padding(padded: torch.Tensor, loc: torch.Tensor, cov: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Padded components (``-inf`` logits) get mean 0 and identity blocks, whatever they held."""
         eye = torch.eye(cov.shape[-1], dtype=cov.dtype, device=cov.device)
-        return torch.where(padded[..., None], torch.zeros_like(loc), loc), torch.where(padded[..., None, None, None], eye, cov)
+        return loc.masked_fill(padded[..., None], 0.0), torch.where(padded[..., None, None, None], eye, cov)
 
     @staticmethod
     def _check_shapes(logits: torch.Tensor, loc: torch.Tensor, cov: torch.Tensor, cov_name: str) -> None:

@@ -54,7 +54,7 @@ from __future__ import annotations
 
 import math
 import os
-from typing import Any, NamedTuple, Sequence
+from typing import Any, Callable, NamedTuple, Sequence
 
 import torch
 from torch import nn
@@ -111,6 +111,47 @@ class BasePrediction(NamedTuple):
     log_evidence: torch.Tensor | None = None
 
 
+class _Prefix(NamedTuple):
+    """A validated prefix, prepared once for both GPs' conditioning and the head features.
+
+    Attributes:
+        o: ``(B x T_obs x 2)`` the prefix in float64 (``NaN`` rows missing).
+        valid: ``(B x T_obs)`` bool, observed rows.
+        full: every row of every agent observed (the cached-solve path).
+        ref: ``(B x 2)`` each agent's first observed position.
+        z: ``(B x T_obs x 2)`` ``o - ref``, zero on missing rows.
+        zr: ``(1 x T_obs x 2B)`` ``z`` as the right operand of the level products (:func:`_level_product`;
+            when ``full`` and ``T_obs > 1``: einsum evaluates a single row differently).
+    """
+
+    o: torch.Tensor
+    valid: torch.Tensor
+    full: bool
+    ref: torch.Tensor
+    z: torch.Tensor
+    zr: torch.Tensor | None
+
+
+def _level_product(rows: torch.Tensor, shape: Sequence[int], zr: torch.Tensor) -> torch.Tensor:
+    """``einsum("j...o,boc->bj...c", m, z)`` for ``m (J x ... x T_obs)`` of ``shape`` (without its last
+    dimension) given as ``rows = m.reshape(1, -1, T_obs)``, and ``zr`` of :class:`_Prefix`: the ``bmm``
+    ``torch.einsum`` makes of it (the same operands and result layout, so the same bits), without
+    its per-call equation parsing and operand copies."""
+    return torch.bmm(rows, zr).view(*shape, zr.shape[-1] // 2, 2).movedim(-2, 0)
+
+
+def _rotate_offsets(rotation: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
+    """``einsum("bij,ktj->bkti", rotation, offsets)``: ``(B x 2 x 2)`` rotations of ``(K x T x 2)``
+    offsets, by the ``bmm`` ``torch.einsum`` makes of it (its operand order depends on whether
+    ``B`` is 1; the same operands and result layout, so the same bits), without its equation parsing."""
+    B = rotation.shape[0]
+    K, T, _ = offsets.shape
+    if B == 1:
+        return torch.bmm(offsets.reshape(1, K * T, 2), rotation.transpose(1, 2)).view(1, K, T, 2)
+    out = torch.bmm(rotation.reshape(1, 2 * B, 2), offsets.permute(2, 0, 1).reshape(1, 2, K * T))
+    return out.view(B, 2, K, T).permute(0, 2, 3, 1)
+
+
 def _von_mises_kappa(mean_cos: float) -> float:
     """Maximum-likelihood von Mises concentration for a known mean direction (Best & Fisher)."""
     r = min(max(mean_cos, 1e-6), 1.0 - 1e-6)
@@ -130,7 +171,8 @@ def _von_mises_kappa(mean_cos: float) -> float:
 
 def _rotation_from_heading(h: torch.Tensor) -> torch.Tensor:
     """``(B x 2)`` unit headings -> ``(B x 2 x 2)`` rotations."""
-    return torch.stack([torch.stack([h[:, 0], -h[:, 1]], -1), torch.stack([h[:, 1], h[:, 0]], -1)], -2)
+    c, s = h[:, 0], h[:, 1]
+    return torch.stack([c, -s, s, c], -1).view(-1, 2, 2)
 
 
 class HumanIntentModel(nn.Module):
@@ -230,6 +272,8 @@ class HumanIntentModel(nn.Module):
         #: scene name -> (goals (G x 2), log prior (G,)), float64; see :meth:`set_scene_goals`.
         self.scene_goals: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}
         self._solve_cache: dict[str, tuple[tuple[int, int, float], dict[str, torch.Tensor]]] = {}
+        #: small constant tensors (times, design matrices, ...) keyed by what they depend on; never returned.
+        self._const_cache: dict[tuple[Any, ...], torch.Tensor] = {}
 
     # ------------------------------------------------------------------ configuration
     @property
@@ -296,12 +340,23 @@ class HumanIntentModel(nn.Module):
         return 1 + sum(p.numel() for p in self.mode_parameters() + self.standing_parameters())
 
     def _apply(self, fn, recurse=True):  # type: ignore[no-untyped-def]
-        self._solve_cache = {}
+        self._solve_cache, self._const_cache = {}, {}
         return super()._apply(fn, recurse)
 
     def load_state_dict(self, *args, **kwargs):  # type: ignore[no-untyped-def]
-        self._solve_cache = {}
+        self._solve_cache, self._const_cache = {}, {}
         return super().load_state_dict(*args, **kwargs)
+
+    def _constant(self, key: tuple[Any, ...], make: Callable[[], torch.Tensor]) -> torch.Tensor:
+        """``make()`` cached under ``key`` (which must name everything it depends on besides the device;
+        the cache is cleared on device / dtype moves and state loads). For tensors that take no
+        gradient and are only read, never handed out."""
+        t = self._const_cache.get(key)
+        if t is None:
+            if len(self._const_cache) >= 64:  # e.g. many batch sizes: start over rather than grow
+                self._const_cache.clear()
+            t = self._const_cache[key] = make()
+        return t
 
     # ------------------------------------------------------------------ scene goals
     def set_scene_goals(self, scene: str, goals: torch.Tensor, prior: torch.Tensor | None = None) -> None:
@@ -412,18 +467,45 @@ class HumanIntentModel(nn.Module):
             eye_f = torch.eye(horizon, dtype=torch.float64, device=self.level_r.device)
             P = k["Kff"][None] - A @ k["Kfo"].T[None] + self.level_r[:, None, None] * eye_f
             Linv = torch.linalg.solve_triangular(L, eye_o.expand_as(L), upper=False)
+            half_logdet = L.diagonal(dim1=-2, dim2=-1).log().sum(-1)
             c = {
                 "L": L,
                 "Linv": Linv,
                 "A": A,
                 "P": 0.5 * (P + P.transpose(-1, -2)),
-                "half_logdet": L.diagonal(dim1=-2, dim2=-1).log().sum(-1),
+                "half_logdet": half_logdet,
+                # for condition(): the left operands of its level products (_level_product) and the
+                # log determinant term (1 x J) of the prefix likelihood
+                "A_rows": A.reshape(1, -1, t_obs),
+                "Linv_rows": Linv.reshape(1, -1, t_obs),
+                "logdet": 2.0 * half_logdet[None],
             }
             if "kvo" in k:
                 c["av"] = torch.cholesky_solve(k["kvo"][None, :, None].expand(self.num_levels, -1, -1), L)[..., 0]  # J To
+                c["av_rows"] = c["av"].reshape(1, -1, t_obs)
             if use_cache:
                 self._solve_cache[kind] = (key, c)
         return c
+
+    def _prefix(self, obs: torch.Tensor) -> _Prefix:
+        """Validate ``obs`` (:func:`~gsc_torch.models.human_kalman.check_observations`) and prepare it
+        (:class:`_Prefix`). A finite prefix is recognised by one test: a sum is finite only if every
+        entry is (one that overflows takes the checked path)."""
+        if obs.dim() == 3 and obs.shape[-1] == 2 and obs.shape[1] > 0 and obs.is_floating_point() and math.isfinite(float(obs.sum())):
+            o = obs.to(torch.float64)
+            B, To, _ = o.shape
+            ref = o[:, 0]
+            z = o - ref[:, None]
+            valid = torch.ones(B, To, dtype=torch.bool, device=o.device)
+            return _Prefix(o, valid, True, ref, z, z.permute(1, 0, 2).reshape(1, To, 2 * B) if To > 1 else None)
+        valid = check_observations(obs)
+        o = obs.to(torch.float64)
+        B = o.shape[0]
+        first = valid.to(torch.int64).argmax(-1)
+        ref = o[torch.arange(B, device=o.device), first]  # B 2
+        z = torch.where(valid[..., None], o - ref[:, None], torch.zeros((), dtype=torch.float64, device=o.device))
+        full, To = bool(valid.all()), o.shape[1]
+        return _Prefix(o, valid, full, ref, z, z.permute(1, 0, 2).reshape(1, To, 2 * B) if full and To > 1 else None)
 
     def condition(
         self, obs: torch.Tensor, horizon: int, kind: str = "moving"
@@ -444,43 +526,49 @@ class HumanIntentModel(nn.Module):
         """
         if kind not in ("moving", "stationary"):
             raise ValueError(f"kind must be 'moving' or 'stationary', got {kind!r}")
-        valid = check_observations(obs)
-        o = obs.to(torch.float64)
-        B, To, _ = o.shape
-        first = valid.to(torch.int64).argmax(-1)
-        ref = o[torch.arange(B, device=o.device), first]  # B 2
-        z = torch.where(valid[..., None], o - ref[:, None], torch.zeros((), dtype=torch.float64, device=o.device))
-        if bool(valid.all()):
-            c = self._solves(To, horizon, kind)
-            mean = ref[:, None, None] + torch.einsum("jfo,boc->bjfc", c["A"], z)
-            if "av" in c:
-                vel = torch.einsum("jo,boc->bjc", c["av"], z)
-            else:
-                vel = torch.zeros(B, self.num_levels, 2, dtype=torch.float64, device=o.device)
-            w = torch.einsum("jst,btc->bjsc", c["Linv"], z)
-            ll = -0.5 * w.pow(2).sum((-1, -2)) - 2.0 * c["half_logdet"][None]
+        p = self._prefix(obs)
+        mean, cov, vel, ll = self._condition(p, horizon, kind)
+        if vel is None:
+            vel = torch.zeros(p.o.shape[0], self.num_levels, 2, dtype=torch.float64, device=p.o.device)
+        return mean, cov, vel, ll, p.valid
+
+    def _condition(self, p: _Prefix, horizon: int, kind: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor]:
+        """:meth:`condition` of a prepared prefix: ``mean``, ``cov``, ``velocity`` (``None`` for the
+        standing regime, whose velocity is zero) and the prefix log-likelihood ``ll``."""
+        B, To, _ = p.o.shape
+        if p.full:
+            c, zr, J = self._solves(To, horizon, kind), p.zr, self.num_levels
+            if zr is not None:
+                mean = p.ref[:, None, None] + _level_product(c["A_rows"], (J, horizon), zr)
+                vel = _level_product(c["av_rows"], (J,), zr) if "av" in c else None
+                w = _level_product(c["Linv_rows"], (J, To), zr)
+            else:  # a single row: einsum multiplies instead of a bmm (another result layout)
+                mean = p.ref[:, None, None] + torch.einsum("jfo,boc->bjfc", c["A"], p.z)
+                vel = torch.einsum("jo,boc->bjc", c["av"], p.z) if "av" in c else None
+                w = torch.einsum("jst,btc->bjsc", c["Linv"], p.z)
+            ll = -0.5 * w.pow(2).sum((-1, -2)) - c["logdet"]
             cov = c["P"][None].expand(B, -1, -1, -1)
-            return mean, cov, vel, ll, valid
+            return mean, cov, vel, ll
+        valid, z = p.valid, p.z
         k = self._kernels(kind, To, horizon)
-        eye_o = torch.eye(To, dtype=torch.float64, device=o.device)
+        eye_o = torch.eye(To, dtype=torch.float64, device=z.device)
         m2 = valid[:, None, :, None] & valid[:, None, None, :]
         Koo = torch.where(m2, (k["Koo"][None] + self.level_r[:, None, None] * eye_o)[None], eye_o)  # B J To To
         vm = valid[:, None, None, :].to(torch.float64)
         Kfo = k["Kfo"][None, None] * vm  # B J T To
         L = psd_safe_cholesky(Koo, name="prefix covariance")
         A = torch.cholesky_solve(Kfo.transpose(-1, -2), L).transpose(-1, -2)
+        vel = None
         if "kvo" in k:
             kvo = k["kvo"][None, None] * valid[:, None, :].to(torch.float64)  # B J To
             av = torch.cholesky_solve(kvo[..., None], L)[..., 0]
             vel = torch.einsum("bjo,boc->bjc", av, z)
-        else:
-            vel = torch.zeros(B, self.num_levels, 2, dtype=torch.float64, device=o.device)
-        mean = ref[:, None, None] + torch.einsum("bjfo,boc->bjfc", A, z)
+        mean = p.ref[:, None, None] + torch.einsum("bjfo,boc->bjfc", A, z)
         w = torch.linalg.solve_triangular(L, z[:, None].expand(-1, self.num_levels, -1, -1), upper=False)
         ll = -0.5 * w.pow(2).sum((-1, -2)) - 2.0 * L.diagonal(dim1=-2, dim2=-1).log().sum(-1)
-        eye_f = torch.eye(horizon, dtype=torch.float64, device=o.device)
+        eye_f = torch.eye(horizon, dtype=torch.float64, device=z.device)
         P = k["Kff"][None, None] - A @ Kfo.transpose(-1, -2) + self.level_r[None, :, None, None] * eye_f
-        return mean, 0.5 * (P + P.transpose(-1, -2)), vel, ll, valid
+        return mean, 0.5 * (P + P.transpose(-1, -2)), vel, ll
 
     @staticmethod
     def _level_average(ll: torch.Tensor, mean_j: torch.Tensor, cov_j: torch.Tensor) -> tuple[torch.Tensor, ...]:
@@ -490,11 +578,13 @@ class HumanIntentModel(nn.Module):
         evidence = torch.logsumexp(ll, -1) - math.log(ll.shape[-1])
         w = lp.exp()
         B, J, T, _ = mean_j.shape
-        wr = w[:, None, :]  # B 1 J: the level sums as batched products (einsum's own result, fewer dispatches)
-        mean = (wr @ mean_j.reshape(B, J, T * 2)).reshape(B, T, 2)
+        # the level sums as batched products: the bmm calls matmul makes (the same bits), fewer dispatches
+        wr = w[:, None, :]  # B 1 J
+        mean = torch.bmm(wr, mean_j.reshape(B, J, T * 2)).view(B, T, 2)
         d = mean_j - mean[:, None]
-        spread = (d * w[..., None, None]).permute(0, 3, 2, 1) @ d.permute(0, 3, 1, 2)  # B 2 T T
-        cov = (wr @ cov_j.reshape(B, J, T * T)).reshape(B, 1, T, T) + spread
+        dw = (d * w.view(B, J, 1, 1)).permute(0, 3, 2, 1)  # B 2 T J
+        spread = torch.bmm(dw.reshape(B * 2, T, J), d.permute(0, 3, 1, 2).reshape(B * 2, J, T)).view(B, 2, T, T)
+        cov = torch.bmm(wr, cov_j.reshape(B, J, T * T)).view(B, 1, T, T) + spread
         return lp, evidence, mean, 0.5 * (cov + cov.transpose(-1, -2)), w
 
     def base(self, obs: torch.Tensor, horizon: int | None = None) -> BasePrediction:
@@ -502,36 +592,65 @@ class HumanIntentModel(nn.Module):
         T = self.horizon if horizon is None else int(horizon)
         if T < 1:
             raise ValueError(f"horizon must be >= 1, got {T}")
-        mean_j, cov_j, vel_j, ll, valid = self.condition(obs, T)
+        return self._base(self._prefix(obs), T)
+
+    def _base(self, p: _Prefix, T: int) -> BasePrediction:
+        """:meth:`base` of a prepared prefix."""
+        mean_j, cov_j, vel_j, ll = self._condition(p, T, "moving")
+        assert vel_j is not None
         lp, evidence, mean, cov, w = self._level_average(ll, mean_j, cov_j)  # uniform prior over the grid
-        vel = (w[:, None, :] @ vel_j)[:, 0]
-        speed = vel.norm(dim=-1)
-        x_axis = torch.tensor([1.0, 0.0], dtype=torch.float64, device=vel.device)
+        vel = torch.bmm(w[:, None, :], vel_j)[:, 0]
+        speed = torch.linalg.vector_norm(vel, dim=-1)  # what Tensor.norm(dim=-1) calls
+        dev = vel.device
+        x_axis = self._constant(("x_axis",), lambda: torch.tensor([1.0, 0.0], dtype=torch.float64, device=dev))
         h = torch.where((speed > 0)[:, None], vel / speed.clamp_min(1e-300)[:, None], x_axis)
-        B = obs.shape[0]
+        B = p.o.shape[0]
         # the posterior mean position at the last slot: mean at tau=dt minus dt times the velocity (exact for the IWP mean)
         p0 = mean[:, 0] - self.dt * vel
-        zeros = torch.zeros(B, dtype=torch.float64, device=vel.device)
-        frame = HumanFrame(p0, vel, zeros, speed, _rotation_from_heading(h), zeros.to(torch.int64), valid)
-        feats = self._features(obs, valid, speed, h)
+        zeros = torch.zeros(B, dtype=torch.float64, device=dev)
+        frame = HumanFrame(p0, vel, zeros, speed, _rotation_from_heading(h), torch.zeros(B, dtype=torch.int64, device=dev), p.valid)
+        feats = self._features(p, speed, h)
         return BasePrediction(mean, cov, frame, feats, lp, evidence)
 
     def frame(self, obs: torch.Tensor) -> HumanFrame:
         """The heading frame of ``obs (B x T_obs x 2)`` (see :class:`HumanFrame`)."""
         return self.base(obs, 1).frame
 
-    def _features(self, obs: torch.Tensor, valid: torch.Tensor, speed: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+    def _design(self, t_obs: int) -> torch.Tensor:
+        """``(T_obs x 3)`` the quadratic's design matrix ``[1, t, t²/2]`` at the observation times (cached)."""
+
+        def make() -> torch.Tensor:
+            t = self.obs_times(t_obs)
+            return torch.stack([torch.ones_like(t), t, 0.5 * t.pow(2)], -1)
+
+        return self._constant(("design", t_obs, self.dt), make)
+
+    def _features(self, p: _Prefix, speed: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
         """``(B x F)`` head inputs: speed, speed², tanh of the along / cross-track acceleration of a
         least-squares quadratic through the valid prefix rows (zero with fewer than 3), |tanh cross|."""
-        o = torch.nan_to_num(obs.to(torch.float64))
-        B, To, _ = o.shape
-        t = self.obs_times(To)
-        X = torch.stack([torch.ones_like(t), t, 0.5 * t.pow(2)], -1)  # To 3
-        W = valid.to(torch.float64)
-        XtWX = torch.einsum("ti,bt,tj->bij", X, W, X) + 1e-9 * torch.eye(3, dtype=torch.float64, device=o.device)
-        XtWz = torch.einsum("ti,bt,btc->bic", X, W, o)
-        coef = torch.linalg.solve(XtWX, XtWz)  # B 3 2
-        acc = torch.where((W.sum(-1) >= 3)[:, None], coef[:, 2], torch.zeros_like(coef[:, 2]))
+        B, To, _ = p.o.shape
+        X = self._design(To)
+        if p.full:
+            # every weight is 1: the normal matrix depends on the layout only (formed as below, once per
+            # batch size), and X^T W z is the bmm the einsum below makes, with its left operand X^T * 1
+            # laid out as einsum lays it out: the same products and sums
+            dev = p.o.device
+
+            def normal_matrix() -> torch.Tensor:
+                W = torch.ones(B, To, dtype=torch.float64, device=dev)
+                return torch.einsum("ti,bt,tj->bij", X, W, X) + 1e-9 * torch.eye(3, dtype=torch.float64, device=dev)
+
+            XtWX = self._constant(("normal", To, B, self.dt), normal_matrix)
+            Xt = self._constant(("design_t", To, B, self.dt), lambda: X.expand(B, -1, -1).contiguous().transpose(1, 2))
+            coef = torch.linalg.solve(XtWX, torch.bmm(Xt, p.o))  # B 3 2
+            acc = coef[:, 2] if To >= 3 else torch.zeros_like(coef[:, 2])
+        else:
+            o = torch.nan_to_num(p.o)
+            W = p.valid.to(torch.float64)
+            XtWX = torch.einsum("ti,bt,tj->bij", X, W, X) + 1e-9 * torch.eye(3, dtype=torch.float64, device=o.device)
+            XtWz = torch.einsum("ti,bt,btc->bic", X, W, o)
+            coef = torch.linalg.solve(XtWX, XtWz)  # B 3 2
+            acc = torch.where((W.sum(-1) >= 3)[:, None], coef[:, 2], torch.zeros_like(coef[:, 2]))
         a_al = (acc * h).sum(-1)
         a_lat = h[:, 0] * acc[:, 1] - h[:, 1] * acc[:, 0]
         lat = torch.tanh(a_lat)
@@ -564,8 +683,8 @@ class HumanIntentModel(nn.Module):
 
     def mode_means(self, base: BasePrediction, horizon: int) -> torch.Tensor:
         """``(B x K x T x 2)`` mode means: base mean plus ``s R(theta) c_k``."""
-        off = torch.einsum("bij,ktj->bkti", base.frame.rotation, self.mode_offsets(horizon))
-        return base.mean[:, None] + base.frame.speed[:, None, None, None] * off
+        off = _rotate_offsets(base.frame.rotation, self.mode_offsets(horizon))
+        return base.mean.unsqueeze(1) + base.frame.speed.reshape(-1, 1, 1, 1) * off
 
     def components(self, base: BasePrediction, horizon: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``logits (B x K)``, ``mean (B x K x T x 2)``, ``cov (B x K x 2 x T x T)`` of the intention modes
@@ -592,7 +711,13 @@ class HumanIntentModel(nn.Module):
             moving_evidence: ``(B,)`` :attr:`BasePrediction.log_evidence` of the same prefix.
             horizon: ``T``.
         """
-        mean_j, cov_j, _, ll, _ = self.condition(obs, horizon, kind="stationary")
+        return self._stationary_component(self._prefix(obs), moving_evidence, horizon)
+
+    def _stationary_component(
+        self, p: _Prefix, moving_evidence: torch.Tensor, horizon: int
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """:meth:`stationary_component` of a prepared prefix."""
+        mean_j, cov_j, _, ll = self._condition(p, horizon, "stationary")
         _, evidence, mean, cov, _ = self._level_average(ll, mean_j, cov_j)
         return self.standing_log_odds(evidence, moving_evidence), mean, cov
 
@@ -697,10 +822,10 @@ class HumanIntentModel(nn.Module):
             :class:`~gsc_torch.GaussianMixture`: batch ``(B,)``, ``K`` components (pruned ones
             ``-inf``), channel-major means ``(B x K x 2T)``, block covariance ``(B x K x 2 x T x T)``.
         """
-        logits, mean, cov = self._predict(obs, horizon, goals, goal_prior, scene)
+        logits, loc, cov = self._predict(obs, horizon, goals, goal_prior, scene)
         return GaussianMixture(
             logits.to(obs.dtype),
-            mean.transpose(-1, -2).reshape(*mean.shape[:2], -1).to(obs.dtype),
+            loc.to(obs.dtype),
             block_covariance=cov.to(obs.dtype),
             validate_args=validate_args,
         )
@@ -715,15 +840,20 @@ class HumanIntentModel(nn.Module):
         goal_prior: torch.Tensor | None,
         scene: str | None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """float64 ``logits (B x M)``, channel-major ``loc (B x M x 2T)`` and ``block covariance
+        (B x M x 2 x T x T)`` of the kept components."""
         T = self.horizon if horizon is None else int(horizon)
         resolved = self._resolve_goals(goals, goal_prior, scene)
+        if T < 1:
+            raise ValueError(f"horizon must be >= 1, got {T}")
         with torch.no_grad():
-            base = self.base(obs, T)
+            p = self._prefix(obs)  # validated and prepared once for both GPs
+            base = self._base(p, T)
             logw, mean = self.mode_logits(base.features), self.mode_means(base, T)
             c_s = None
             if self.stationary:
                 assert base.log_evidence is not None
-                odds, m_s, c_s = self.stationary_component(obs, base.log_evidence, T)
+                odds, m_s, c_s = self._stationary_component(p, base.log_evidence, T)
                 logw = self.with_standing_weight(logw, odds, torch.zeros_like(odds))
                 mean = torch.cat([mean, m_s[:, None]], 1)
             if resolved is not None:
@@ -735,9 +865,10 @@ class HumanIntentModel(nn.Module):
                 logw = torch.cat([logw + post[:, -1:], post[:, :G]], -1)
             logits, keep = self._prune(logw)
             B = mean.shape[0]
-            mean = mean.gather(1, keep[..., None, None].expand(B, -1, T, 2))
+            # gathered channel-major: the flat means are a view of the gather (no copy to flatten)
+            loc = mean.transpose(-1, -2).gather(1, keep[..., None, None].expand(B, -1, 2, T)).view(B, keep.shape[1], 2 * T)
             cov = self._kept_covariances(base, keep, T, c_s)
-        return logits, mean, cov
+        return logits, loc, cov
 
     def _kept_covariances(self, base: BasePrediction, keep: torch.Tensor, horizon: int, standing: torch.Tensor | None) -> torch.Tensor:
         """``(B x M x 2 x T x T)`` covariances of the kept components ``keep (B x M)`` only (the
@@ -745,15 +876,18 @@ class HumanIntentModel(nn.Module):
         mode ``k < K``: ``g_k C + beta_k tau tau^T``; ``K`` with the standing regime: its covariance;
         goal modes: mode 0's."""
         K = self.num_modes
-        first_goal = K + (1 if standing is not None else 0)
-        mode = torch.where(keep < K, keep, torch.zeros_like(keep))  # goal modes use mode 0's covariance
-        tau = self.future_times(horizon)
-        scale = self.covariance_scale()[mode][..., None, None, None]
-        beta = self.kick_variance(base.frame.speed).gather(1, mode)
-        cov = scale * base.cov[:, None] + beta[..., None, None, None] * (tau[:, None] * tau[None, :])
+        mode = keep.masked_fill(keep >= K, 0)  # goal modes use mode 0's covariance
+
+        def tau_outer() -> torch.Tensor:
+            tau = self.future_times(horizon)
+            return tau[:, None] * tau[None, :]
+
+        per_component = keep.shape + (1, 1, 1)  # broadcast over the blocks (B x M x 1 x 1 x 1)
+        scale = self.covariance_scale()[mode].reshape(per_component)
+        beta = self.kick_variance(base.frame.speed).gather(1, mode).reshape(per_component)
+        cov = scale * base.cov.unsqueeze(1) + beta * self._constant(("tau_outer", horizon, self.dt), tau_outer)
         if standing is not None:
-            is_standing = ((keep >= K) & (keep < first_goal))[..., None, None, None]
-            cov = torch.where(is_standing, standing[:, None], cov)
+            cov = torch.where((keep == K).reshape(per_component), standing.unsqueeze(1), cov)
         return cov
 
     def _prune(self, logw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -762,8 +896,11 @@ class HumanIntentModel(nn.Module):
         k = min(self.max_modes, lw.shape[-1])
         top, keep = lw.topk(k, dim=-1)
         thr = math.log(self.prune_threshold) if self.prune_threshold > 0 else -math.inf
-        drop = top < thr
-        drop[:, 0] = False
+
+        def thresholds() -> torch.Tensor:  # the top component is never dropped
+            return torch.tensor([-math.inf] + [thr] * (k - 1), dtype=lw.dtype, device=lw.device)
+
+        drop = top < self._constant(("prune", k, thr, lw.dtype), thresholds)
         return torch.log_softmax(top.masked_fill(drop, -math.inf), -1), keep
 
     # ------------------------------------------------------------------ fitting / persistence

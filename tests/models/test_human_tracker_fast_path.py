@@ -1,0 +1,53 @@
+"""The online tracker's hot path with a shipped checkpoint (standing regime on): a fully observed window takes the
+cached-solve path (one validated prefix shared by the moving and the standing GP), windows with missing rows the
+masked path; either way the float32 mixtures equal batch prediction of the same window bit for bit."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from gsc_torch.models import HumanIntentModel, HumanIntentTracker
+
+SHIPPED = Path(__file__).resolve().parents[2] / "checkpoints" / "human_loo_zara1.pt"
+
+
+@pytest.mark.parametrize("num_agents", [1, 3])
+@pytest.mark.parametrize("with_goals", [False, True])
+@pytest.mark.parametrize("horizon", [12, 5])
+def test_tracker_equals_batch_prediction_with_the_standing_regime(num_agents: int, with_goals: bool, horizon: int) -> None:
+    model = HumanIntentModel.from_checkpoint(SHIPPED)
+    assert model.stationary
+    goals = torch.tensor([[10.0, 0.0], [0.0, 10.0]]) if with_goals else None
+    g = torch.Generator().manual_seed(num_agents)
+    steps = 20
+    velocity = torch.randn(num_agents, 1, 2, generator=g)
+    velocity[0] *= 0.01  # a standing walker: the standing component carries weight
+    t = torch.arange(steps, dtype=torch.float32)[None, :, None]
+    walk = torch.randn(num_agents, 1, 2, generator=g) + 0.4 * t * velocity + 0.03 * torch.randn(num_agents, steps, 2, generator=g)
+    walk[-1, 10] = float("nan")  # missing measurements: the masked path for the next obs_len steps
+    walk[0, 14:16] = float("nan")
+    tracker = HumanIntentTracker(model, num_agents=num_agents, horizon=horizon, goals=goals)
+    W = model.obs_len
+    for step in range(steps):
+        gm = tracker.update(walk[:, step])
+        window = walk[:, max(0, step + 1 - W) : step + 1]
+        pad = torch.full((num_agents, W - window.shape[1], 2), float("nan"))
+        ref = model.predict(torch.cat([pad, window], 1), horizon, goals)
+        assert gm.dtype == torch.float32
+        assert torch.equal(gm.logits, ref.logits), step
+        assert torch.equal(gm.loc, ref.loc), step
+        assert torch.equal(gm.block_covariance, ref.block_covariance), step
+
+
+def test_cached_constants_are_dropped_with_the_model_dtype() -> None:
+    model = HumanIntentModel.from_checkpoint(SHIPPED)
+    obs = torch.cumsum(torch.tensor([[0.5, 0.1]]).expand(8, 2), 0)[None]
+    before = model.predict(obs)
+    assert model._const_cache and model._solve_cache
+    model.to(torch.float64)  # a module move forgets every cache; the prediction is unchanged
+    assert not model._const_cache and not model._solve_cache
+    after = model.predict(obs)
+    assert torch.equal(before.loc, after.loc) and torch.equal(before.block_covariance, after.block_covariance)
