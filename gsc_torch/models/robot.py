@@ -328,7 +328,9 @@ class RobotIntentModel(nn.Module):
         eye = torch.eye(n, dtype=torch.float64)
 
         def covariance() -> torch.Tensor:
-            K = sum(k(X).to_dense() for k in kernels)
+            K = kernels[0](X).to_dense()
+            for k in kernels[1:]:  # the kernels' sum, in order
+                K = K + k(X).to_dense()
             if anchored:  # conditioned on the known start, f(0) = 0 (as prior_covariance)
                 K = K[1:, 1:] - K[1:, :1] @ K[:1, 1:] / K[0, 0]
             return K + noise_c.transform(raw_noise) * eye
