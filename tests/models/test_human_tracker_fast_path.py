@@ -51,3 +51,26 @@ def test_cached_constants_are_dropped_with_the_model_dtype() -> None:
     assert not model._const_cache and not model._solve_cache
     after = model.predict(obs)
     assert torch.equal(before.loc, after.loc) and torch.equal(before.block_covariance, after.block_covariance)
+
+
+def test_kept_covariances_in_place_path_equals_the_differentiable_one() -> None:
+    """Without gradients the kept covariances are formed in place (one pass less at large B); with
+    gradients by the out-of-place expression autograd needs. Both give the same bits, standing slots included."""
+    model = HumanIntentModel.from_checkpoint(SHIPPED)
+    g = torch.Generator().manual_seed(0)
+    B = 40
+    v = torch.randn(B, 1, 2, dtype=torch.float64, generator=g)
+    v[: B // 2] *= 0.01  # standing walkers: the standing component is kept
+    obs = torch.cumsum(v.expand(B, 8, 2) * 0.4 + 0.02 * torch.randn(B, 8, 2, dtype=torch.float64, generator=g), 1)
+    with torch.no_grad():
+        base = model.base(obs, 12)
+        assert base.log_evidence is not None
+        odds, _, c_s = model.stationary_component(obs, base.log_evidence, 12)
+        logw = model.with_standing_weight(model.mode_logits(base.features), odds, torch.zeros_like(odds))
+        _, keep = model._prune(logw)
+        fast = model._kept_covariances(base, keep, 12, c_s)
+    assert bool((keep == model.num_modes).any()), "no standing component kept: the test would not cover its slots"
+    with torch.enable_grad():
+        slow = model._kept_covariances(base, keep, 12, c_s)
+    assert slow.requires_grad and not fast.requires_grad
+    assert torch.equal(fast, slow.detach())
