@@ -155,6 +155,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--checkpoint", default="checkpoints/human_loo_{scene}.pt", help="checkpoint per scene ({scene} is replaced)")
     p.add_argument("--tol", type=float, default=1e-3, help="second difference (m) below which a step is exactly linear")
     p.add_argument("--scales", type=int, default=0, help="also fit and score an S-scale mixture per component (0 = no)")
+    p.add_argument(
+        "--fit-windows",
+        choices=["all", "nonlinear"],
+        default="all",
+        help="training windows the scale mixture is fitted on (nonlinear: without the exactly linear futures)",
+    )
     p.add_argument("--chunk", type=int, default=1024)
     p.add_argument("--threads", type=int, default=1)
     args = p.parse_args(argv)
@@ -193,7 +199,8 @@ def main(argv: list[str] | None = None) -> int:
         print(head)
         beliefs = {"model": score(model, te.obs, te.fut, args.chunk), "Kalman filter": score(kf, te.obs, te.fut, args.chunk)}
         if args.scales:
-            theta, before, after = fit_scales(model, tr.obs, tr.fut, args.scales)
+            keep = ~lin_tr if args.fit_windows == "nonlinear" else torch.ones_like(lin_tr)
+            theta, before, after = fit_scales(model, tr.obs[keep], tr.fut[keep], args.scales)
             S = args.scales
             beliefs[f"model, {S}-scale mixture"] = score(model, te.obs, te.fut, max(args.chunk // S, 64), theta)
             c = ", ".join(f"{float(x):.3g}" for x in theta[:S].exp())
