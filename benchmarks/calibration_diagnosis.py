@@ -48,15 +48,12 @@ def exactly_linear(obs: torch.Tensor, fut: torch.Tensor, tol: float) -> tuple[to
 
 def component_terms(mixture, fut: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """``(B x K)`` squared Mahalanobis distance of the whole future under each component and the
-    log determinant of its covariance (``inf`` / ``0`` for pruned components)."""
-    B, K, T = fut.shape[0], mixture.num_components, fut.shape[1]
-    L = torch.linalg.cholesky(mixture.block_covariance.to(torch.float64))  # B K 2 T T
-    mean = mixture.loc.to(torch.float64).reshape(B, K, 2, T)
-    e = fut.to(torch.float64).transpose(-1, -2)[:, None] - mean
-    z = torch.linalg.solve_triangular(L, e[..., None], upper=False)[..., 0]
-    maha = z.pow(2).sum((-1, -2))
-    logdet = 2.0 * L.diagonal(dim1=-2, dim2=-1).log().sum((-1, -2))
-    return maha, logdet
+    log determinant of its covariance (the mixture's own block factors)."""
+    from gsc_torch.linalg import block_half_log_det, block_mahalanobis
+
+    tril = mixture.block_scale_tril.to(torch.float64)  # B K 2 T T
+    diff = fut.to(torch.float64).transpose(-1, -2)[:, None] - mixture.loc_blocks.to(torch.float64)  # B K 2 T
+    return block_mahalanobis(diff, tril), 2.0 * block_half_log_det(tril)
 
 
 def scale_mixture_nll(theta: torch.Tensor, logw: torch.Tensor, maha: torch.Tensor, logdet: torch.Tensor, dim: int) -> torch.Tensor:
@@ -166,11 +163,12 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     warnings.filterwarnings("ignore", message=r".*does not have many workers")
     torch.set_num_threads(args.threads)
-    from gsc_torch.data import DATA_ROOT_ENV, find_data_root
+    from gsc_torch.data import data_root
 
-    root = find_data_root(args.data_root)
-    if root is None:
-        print(f"ETH/UCY data not found: pass --data-root or set {DATA_ROOT_ENV} to the folder that holds eth_ucy/", file=sys.stderr)
+    try:
+        root = data_root(args.data_root)
+    except FileNotFoundError as e:  # its message names the variable and what is missing
+        print(f"{e} (or pass --data-root)", file=sys.stderr)
         return 2
     from gsc_torch.models import HumanIntentModel, KalmanFilterCV
     from gsc_torch.training import TrajectoryDataModule

@@ -52,12 +52,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--windows", type=int, default=3000, help="windows sampled per scene (seeded)")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
-    from gsc_torch.data import DATA_ROOT_ENV, extract_windows, find_data_root, load_scene
+    from gsc_torch.data import data_root, extract_windows, load_scene
     from gsc_torch.models import HumanIntentModel
 
-    root = find_data_root(args.data_root)
-    if root is None:
-        print(f"ETH/UCY data not found: pass --data-root or set {DATA_ROOT_ENV} to the folder that holds eth_ucy/", file=sys.stderr)
+    try:
+        root = data_root(args.data_root)
+    except FileNotFoundError as e:  # its message names the variable and what is missing
+        print(f"{e} (or pass --data-root)", file=sys.stderr)
         return 2
     t_start = time.perf_counter()
     print("Neighbour signal in the most likely mode's end-point error (metres; windows faster than 0.5 m/s)")

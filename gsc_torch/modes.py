@@ -475,11 +475,17 @@ def _cols_moving(n1: torch.Tensor, n2: torch.Tensor, s1: torch.Tensor, s2: torch
     return step > tol * (1.0 + torch.maximum(n1.abs(), n2.abs()).amax(0))
 
 
+def _cols_newton(late: bool, blocks: int) -> bool:
+    """Whether :func:`_cols_advance` takes :func:`_cols_newton_step` (late iterations, one block);
+    otherwise the increment taken is the mean-shift increment itself."""
+    return late and blocks == 1
+
+
 def _cols_advance(x1: torch.Tensor, x2: torch.Tensor, p: _Cols, beta: torch.Tensor, late: bool) -> tuple[torch.Tensor, ...]:
     """One iteration's increments ``s1, s2`` (taken), ``m1, m2`` (mean-shift: the stopping rule
     reads these) and the next ``beta``; ``late`` (past ``_NEWTON_AFTER`` iterations, one block):
     :func:`_cols_newton_step`."""
-    if late and x1.shape[0] == 1:
+    if _cols_newton(late, x1.shape[0]):
         return _cols_newton_step(x1, x2, p, beta)
     s1, s2 = _cols_step(x1, x2, p)
     return s1, s2, beta, s1, s2
@@ -574,11 +580,12 @@ def _cols_search(
         active = active[work]
     all_active = True  # every point of the working set active (no sync needed to know it)
     for it in range(1, max_iter + 1 if work.numel() else 1):
+        late = it > _NEWTON_AFTER
         if whole and repeat > 1:
-            step = _cols_advance(grid(w1), grid(w2), shared, grid(beta), it > _NEWTON_AFTER)
+            step = _cols_advance(grid(w1), grid(w2), shared, grid(beta), late)
         else:
-            step = _cols_advance(w1, w2, pw, beta, it > _NEWTON_AFTER)
-        plain = step[0] is step[3]  # the mean-shift increment taken (early iterations)
+            step = _cols_advance(w1, w2, pw, beta, late)
+        plain = not _cols_newton(late, w1.shape[0])  # the mean-shift increment taken
         s1, s2, beta, m1, m2 = (flat(t) for t in step) if whole and repeat > 1 else step
         counts = counts + active if whole else counts.index_add(0, work, active.long())
         n1, n2 = w1 + m1, w2 + m2

@@ -54,8 +54,9 @@ def test_cached_constants_are_dropped_with_the_model_dtype() -> None:
 
 
 def test_kept_covariances_in_place_path_equals_the_differentiable_one() -> None:
-    """Without gradients the kept covariances are formed in place (one pass less at large B); with
-    gradients by the out-of-place expression autograd needs. Both give the same bits, standing slots included."""
+    """The kept covariances are formed in place (one buffer at large B): with and without gradients the
+    same bits, and both equal the closed form ``g_k C + beta_k tau tau^T`` with the standing
+    component's covariance in its slots, written out here independently."""
     model = HumanIntentModel.from_checkpoint(SHIPPED)
     g = torch.Generator().manual_seed(0)
     B = 40
@@ -74,3 +75,16 @@ def test_kept_covariances_in_place_path_equals_the_differentiable_one() -> None:
         slow = model._kept_covariances(base, keep, 12, c_s)
     assert slow.requires_grad and not fast.requires_grad
     assert torch.equal(fast, slow.detach())
+    K = model.num_modes
+    tau = model.future_times(12)
+    with torch.no_grad():
+        g_k = 1.0 + model.log_scale.exp()
+        kick = model.log_kick.exp()
+        for b in range(B):
+            for j, k in enumerate(keep[b].tolist()):
+                if k == K:
+                    want = c_s[b]
+                else:
+                    beta = kick[k, 0] + kick[k, 1] * base.frame.speed[b] ** 2
+                    want = g_k[k] * base.cov[b] + beta * torch.outer(tau, tau)
+                torch.testing.assert_close(fast[b, j], want, rtol=1e-12, atol=1e-15)

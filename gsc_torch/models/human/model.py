@@ -885,21 +885,14 @@ class HumanIntentModel(nn.Module):
         per_component = keep.shape + (1, 1, 1)  # broadcast over the blocks (B x M x 1 x 1 x 1)
         scale = self.covariance_scale()[mode].reshape(per_component)
         beta = self.kick_variance(base.frame.speed).gather(1, mode).reshape(per_component)
-        kick = beta * self._constant(("tau_outer", horizon, self.dt), tau_outer)
-        if torch.is_grad_enabled() and (base.cov.requires_grad or kick.requires_grad):
-            cov = scale * base.cov.unsqueeze(1) + kick
-            if standing is not None:
-                cov = torch.where((keep == K).reshape(per_component), standing.unsqueeze(1), cov)
-            return cov
-        # the same values with one pass less over the (B x M x 2 x T x T) result and no third buffer
-        # (at large B the time is memory traffic): the product, the kick added in place, and the
-        # standing component written into its slots only
+        # one buffer for the (B x M x 2 x T x T) result (at large B the time is memory traffic): the
+        # product, the kick added in place, the standing component written into its slots only; the
+        # in-place steps are differentiable (the product's backward reads its inputs, not its output)
         cov = scale * base.cov.unsqueeze(1)
-        cov.add_(kick)
+        cov.add_(beta * self._constant(("tau_outer", horizon, self.dt), tau_outer))
         if standing is not None:
             at = (keep == K).nonzero(as_tuple=True)
-            if at[0].numel():
-                cov[at] = standing[at[0]]
+            cov[at] = standing[at[0]]
         return cov
 
     def _prune(self, logw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
