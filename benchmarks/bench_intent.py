@@ -227,7 +227,7 @@ def main(argv: list[str] | None = None) -> int:
         nargs="*",
         default=[],
         metavar="KEY=VALUE",
-        help="HumanIntentModel arguments (YAML values), e.g. num_modes=3 (default: the constructor's)",
+        help="HumanIntentModel or training (HumanIntentLightningModule) arguments (YAML values), e.g. num_modes=3 kmeans_weighting=unit_speed",
     )
     p.add_argument("--per-step", action="store_true", help="also print the ML component's coverage per horizon step (all / slow / moving)")
     p.add_argument("--no-biwi", action="store_true", help="skip eth on processed/biwi_eth.txt (reported beside eth = obsmat)")

@@ -41,6 +41,7 @@ model:
   goal_radius: 2.0
   lbfgs_max_iter: 100
   kmeans_restarts: 3
+  kmeans_weighting: metres   # k-means of the mode offsets in metres (squared-speed weights); unit_speed: the earlier initialisation
   seed: 0
 data:
   test_scene: null   # train on eth, hotel, univ, zara1, zara2, zara3, uni_examples

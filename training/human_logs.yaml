@@ -43,6 +43,7 @@ model:
   num_goals: 0
   lbfgs_max_iter: 100
   kmeans_restarts: 3
+  kmeans_weighting: metres   # k-means of the mode offsets in metres (squared-speed weights); unit_speed: the earlier initialisation
   seed: 0
 data:
   logs:

@@ -28,6 +28,7 @@ from lightning.fabric.utilities.data import AttributeDict
 
 from ..mixture import GaussianMixture
 from ..models.human import (
+    KMEANS_WEIGHTINGS,
     HumanIntentModel,
     TrainingStatistics,
     fit_base_noise,
@@ -88,6 +89,9 @@ class HumanIntentLightningModule(pl.LightningModule):
         goal_radius: a track "ends at" a goal if its last position is within this distance (m).
         lbfgs_max_iter: L-BFGS iterations per optimizer step (one step per epoch).
         kmeans_restarts: k-means restarts of the mode initialisation.
+        kmeans_weighting: how the mode initialisation weighs the windows (``"metres"``: by squared
+            speed, the error in metres; ``"unit_speed"``: all alike; see
+            :func:`gsc_torch.models.human.init_modes`).
         seed: seed of the k-means generators.
     """
 
@@ -100,9 +104,12 @@ class HumanIntentLightningModule(pl.LightningModule):
         goal_radius: float = 2.0,
         lbfgs_max_iter: int = 100,
         kmeans_restarts: int = 3,
+        kmeans_weighting: str = "metres",
         seed: int = 0,
     ) -> None:
         super().__init__()
+        if kmeans_weighting not in KMEANS_WEIGHTINGS:
+            raise ValueError(f"kmeans_weighting must be one of {KMEANS_WEIGHTINGS}, got {kmeans_weighting!r}")
         self.save_hyperparameters(ignore=["model"])  # the model's own settings live in its config
         self.model = model if model is not None else HumanIntentModel()
         self._stats: tuple[int, tuple[int, ...], TrainingStatistics] | None = None
@@ -120,7 +127,13 @@ class HumanIntentLightningModule(pl.LightningModule):
             p.requires_grad_(False)
         stats = precompute(self.model, train.obs, train.fut)
         self._split_stats = stats  # the whole split's constants, for the standing regime's fit after the modes
-        init_modes(self.model, stats, torch.Generator().manual_seed(int(hp.seed)), restarts=int(hp.kmeans_restarts))
+        init_modes(
+            self.model,
+            stats,
+            torch.Generator().manual_seed(int(hp.seed)),
+            restarts=int(hp.kmeans_restarts),
+            weighting=str(hp.get("kmeans_weighting", "metres")),
+        )
         self.model.fitted.fill_(True)  # learned from data from here on (the export callback may run before on_fit_end)
         if int(hp.num_goals) <= 0:
             return

@@ -212,6 +212,38 @@ def test_dtype_horizon_and_batch(fitted: HumanIntentModel) -> None:
     torch.testing.assert_close(fitted.predict(obs[2:3]).loc, gm64.loc[2:3])
 
 
+@pytest.mark.parametrize("weighting", ["metres", "unit_speed"])
+def test_mode_initialisation_centres_are_the_weighted_means_of_their_windows(weighting: str) -> None:
+    # converged k-means: every free centre is the weighted mean of the windows assigned to it, the
+    # weight the squared speed (the offset s c in metres) or one; the first centre is the median
+    obs, fut = synthetic_walks(800, generator=torch.Generator().manual_seed(6))
+    m = HumanIntentModel()
+    st = precompute(m, obs, fut)
+    assign = init_modes(m, st, weighting=weighting)
+    mv = st.speed > m.min_speed
+    x = (st.heading_resid[mv] / st.speed[mv, None, None]).reshape(int(mv.sum()), -1)
+    w = st.speed[mv].pow(2) if weighting == "metres" else torch.ones_like(st.speed[mv])
+    centres = m.offsets.detach().reshape(m.num_modes, -1)
+    torch.testing.assert_close(centres[0], x.median(0).values)
+    for j in range(1, m.num_modes):
+        sel = assign == j
+        assert int(sel.sum()) > 0
+        torch.testing.assert_close(centres[j], (w[sel, None] * x[sel]).sum(0) / w[sel].sum(), rtol=1e-10, atol=1e-12)
+    # the assignment is the nearest centre either way
+    assert torch.equal(assign, torch.cdist(x, centres).argmin(-1))
+
+
+def test_the_two_mode_initialisations_differ_and_a_bad_name_is_an_error() -> None:
+    obs, fut = synthetic_walks(800, generator=torch.Generator().manual_seed(6))
+    a, b = HumanIntentModel(), HumanIntentModel()
+    st = precompute(a, obs, fut)
+    init_modes(a, st, weighting="metres")
+    init_modes(b, st, weighting="unit_speed")
+    assert not torch.allclose(a.offsets, b.offsets)
+    with pytest.raises(ValueError, match="weighting must be one of"):
+        init_modes(a, st, weighting="metre")
+
+
 def test_kmeans_recovers_clusters_and_keeps_fixed_centres() -> None:
     g = torch.Generator().manual_seed(0)
     centres = torch.tensor([[0.0, 0.0], [5.0, 5.0], [-5.0, 5.0]], dtype=torch.float64)

@@ -155,7 +155,14 @@ def test_module_wraps_the_model_and_keeps_only_training_settings() -> None:
     model = HumanIntentModel(num_modes=3, horizon=10)
     module = HumanIntentLightningModule(model, lbfgs_max_iter=7)
     assert module.model is model
-    assert dict(module.hparams) == {"num_goals": 0, "goal_radius": 2.0, "lbfgs_max_iter": 7, "kmeans_restarts": 3, "seed": 0}
+    assert dict(module.hparams) == {
+        "num_goals": 0,
+        "goal_radius": 2.0,
+        "lbfgs_max_iter": 7,
+        "kmeans_restarts": 3,
+        "kmeans_weighting": "metres",
+        "seed": 0,
+    }
     dm = TrajectoryDataModule(source="synthetic", synthetic_size=300, test_scene=None, horizon=10)
     fitted, _ = train_human_model(dm, max_epochs=1, trainer_kwargs=QUIET, num_modes=3, lbfgs_max_iter=3)
     assert fitted.num_modes == 3 and fitted.horizon == 10  # model arguments by name, horizon from the data

@@ -1,6 +1,7 @@
 """The human intent model: GP mixture (:mod:`.model`), its fitting (:mod:`.fitting`), the online tracker (:mod:`.tracker`)."""
 
 from .fitting import (
+    KMEANS_WEIGHTINGS,
     TrainingStatistics,
     base_nll,
     fit_base_noise,
@@ -14,6 +15,7 @@ from .model import NUM_FEATURES, BasePrediction, HumanFrame, HumanIntentModel
 from .tracker import HumanIntentTracker
 
 __all__ = [
+    "KMEANS_WEIGHTINGS",
     "BasePrediction",
     "HumanFrame",
     "HumanIntentModel",

@@ -10,7 +10,8 @@ learned parameters enter each mode's covariance as a scale and a rank-one term,
 * :func:`fit_base_noise`: the base GP's intensity ``q`` by maximum likelihood of the futures given
   the prefixes under the exact noise-level mixture (one parameter, L-BFGS).
 * :func:`init_modes`: offsets by k-means (k-means++, seeded; the first centre fixed at the median)
-  over the heading-frame residuals of the training futures per unit speed, weights by their
+  over the heading-frame residuals of the training futures per unit speed, each window weighted by
+  its squared speed (the error in metres of the offsets the modes predict), weights by their
   frequencies.
 * :func:`mixture_nll`: ``-sum_windows log sum_k w_k N(future | mu_k, Sigma_k)``, exact.
 * :func:`fit_standing_regime`: with ``stationary=True``, the standing regime's 3 scalars by the NLL
@@ -36,6 +37,7 @@ __all__ = [
     "fit_base_noise",
     "precompute",
     "init_modes",
+    "KMEANS_WEIGHTINGS",
     "mixture_nll",
     "fit_standing_regime",
     "fit_human_model",
@@ -129,12 +131,33 @@ def precompute(model: HumanIntentModel, obs: torch.Tensor, fut: torch.Tensor, ch
     return TrainingStatistics(*(torch.cat([p[j] for p in parts]) for j in range(11)))
 
 
+#: How :func:`init_modes` weighs the windows: ``"metres"`` (each by its squared speed: the k-means
+#: objective is then the squared error in metres of the offsets ``s c_k`` the modes predict) or
+#: ``"unit_speed"`` (all alike: the error per unit speed, which lets slow walkers' large per-unit-speed
+#: residuals place centres; the shipped checkpoints' initialisation until the metres weighting).
+KMEANS_WEIGHTINGS = ("metres", "unit_speed")
+
+
 @torch.no_grad()
 def init_modes(
-    model: HumanIntentModel, stats: TrainingStatistics, generator: torch.Generator | None = None, restarts: int = 3
+    model: HumanIntentModel,
+    stats: TrainingStatistics,
+    generator: torch.Generator | None = None,
+    restarts: int = 3,
+    weighting: str = "metres",
 ) -> torch.Tensor:
-    """Offsets by k-means of the heading-frame residuals per unit speed (walkers above ``min_speed``);
-    head bias = log frequencies, head weights zero. Returns the assignment of the moving windows."""
+    """Offsets by k-means of the heading-frame residuals per unit speed (walkers above ``min_speed``),
+    the first centre fixed at their median; head bias = log frequencies, head weights zero. Returns
+    the assignment of the moving windows.
+
+    A centre ``c`` predicts the offset ``s c`` in metres for a walker of speed ``s``, whose residual
+    per unit speed is ``x``: its squared error is ``s² |x - c|²``. With ``weighting="metres"`` (the
+    default) each window weighs ``s²``, so the centres minimise the squared error in metres, what
+    best-of-K scores; the assignment (nearest centre) is the same either way. ``"unit_speed"``
+    weighs every window alike (see :data:`KMEANS_WEIGHTINGS`).
+    """
+    if weighting not in KMEANS_WEIGHTINGS:
+        raise ValueError(f"weighting must be one of {KMEANS_WEIGHTINGS}, got {weighting!r}")
     g = generator if generator is not None else torch.Generator().manual_seed(0)
     mv = stats.speed > model.min_speed
     if int(mv.sum()) < model.num_modes:
@@ -143,7 +166,8 @@ def init_modes(
     if T != model.horizon:
         raise ValueError(f"training futures have {T} steps, the model predicts horizon={model.horizon}")
     x = (stats.heading_resid[mv] / stats.speed[mv, None, None]).reshape(int(mv.sum()), -1)
-    res = kmeans(x, model.num_modes, fixed=x.median(0).values[None], generator=g, restarts=restarts)
+    w = stats.speed[mv].pow(2) if weighting == "metres" else None
+    res = kmeans(x, model.num_modes, fixed=x.median(0).values[None], generator=g, restarts=restarts, weights=w)
     model.offsets.copy_(res.centres.reshape(model.num_modes, T, 2))
     model.head_bias.copy_((res.counts.to(torch.float64) + 1.0).log())
     model.head_weight.zero_()
@@ -258,15 +282,16 @@ def fit_human_model(
     max_iter: int = 30,
     steps: int = 1,
     generator: torch.Generator | None = None,
+    weighting: str = "metres",
 ) -> list[float]:
-    """Fit ``q`` (:func:`fit_base_noise`), initialise the modes, then fit the mode parameters by
-    full-batch L-BFGS on the mixture NLL.
+    """Fit ``q`` (:func:`fit_base_noise`), initialise the modes (:func:`init_modes` with
+    ``weighting``), then fit the mode parameters by full-batch L-BFGS on the mixture NLL.
 
     Returns the losses (NLL per window and step) of both stages, in order.
     """
     losses = fit_base_noise(model, obs, fut)
     stats = precompute(model, obs, fut)
-    init_modes(model, stats, generator)
+    init_modes(model, stats, generator, weighting=weighting)
     n = float(obs.shape[0] * fut.shape[1])
     losses += minimize(lambda: mixture_nll(model, stats, standing=False).sum() / n, model.mode_parameters(), max_iter=max_iter, steps=steps)
     losses += fit_standing_regime(model, stats)

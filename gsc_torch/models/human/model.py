@@ -910,12 +910,18 @@ class HumanIntentModel(nn.Module):
 
     # ------------------------------------------------------------------ fitting / persistence
     def fit(
-        self, obs: torch.Tensor, fut: torch.Tensor, max_iter: int = 30, steps: int = 1, generator: torch.Generator | None = None
+        self,
+        obs: torch.Tensor,
+        fut: torch.Tensor,
+        max_iter: int = 30,
+        steps: int = 1,
+        generator: torch.Generator | None = None,
+        weighting: str = "metres",
     ) -> list[float]:
         """Plain-torch fit (no Lightning): see :func:`gsc_torch.models.human.fitting.fit_human_model`."""
         from .fitting import fit_human_model
 
-        return fit_human_model(self, obs, fut, max_iter=max_iter, steps=steps, generator=generator)
+        return fit_human_model(self, obs, fut, max_iter=max_iter, steps=steps, generator=generator, weighting=weighting)
 
     def save(self, path: str | os.PathLike[str]) -> None:
         """Write the plain checkpoint (:func:`~gsc_torch.models.human_checkpoint.save_checkpoint`)."""
