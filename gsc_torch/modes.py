@@ -14,8 +14,10 @@ residuals are: float32 finds the same modes at 10 km or at a UTM northing as at 
 
 Slow points. Mean-shift converges linearly, and crawls where components merge or near a saddle.
 The points still moving after a few iterations therefore take accelerated steps that must climb
-(``log p`` may not decrease): for one 2 x 2 block the Newton step where the Hessian of ``log p`` is
-negative definite, otherwise the mean-shift step stretched by a factor doubled while that climbs.
+(``log p`` may not decrease): the Newton step where the Hessian of ``log p`` is negative definite
+(for one 2 x 2 block in closed form; for general blocks over all ``D`` coordinates, which the
+components' rank-one terms couple), otherwise the mean-shift step stretched by a factor doubled
+while that climbs (several 2 x 2 blocks take only the stretched steps).
 Every point still stops when its *mean-shift* step is below ``tol``, so the modes are the same
 fixed points, reached in fewer iterations (no point of the benchmark problems reaches the cap).
 
@@ -269,14 +271,43 @@ def _mode_search(
 
 def _advance(x: torch.Tensor, p: _Params, beta: torch.Tensor, late: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """One iteration's increment (taken), the mean-shift increment (the stopping rule reads it)
-    and the next ``beta``; ``late`` (past ``_NEWTON_AFTER`` iterations): :func:`_stretch`."""
+    and the next ``beta``; ``late`` (past ``_NEWTON_AFTER`` iterations): :func:`_newton` for
+    general blocks, :func:`_stretch` for the elementwise 2 x 2 form."""
     if not late:
         plain = _step(x, p)
         return plain, plain, beta
     lp, q = _terms(x, p)
     plain = _step_terms(x, p, lp, q)
-    step, beta = _stretch(x, plain, p, beta, logsumexp(lp))
+    if p.mu is not None:
+        step, beta = _newton(x, plain, p, beta, lp, q[0])
+    else:
+        step, beta = _stretch(x, plain, p, beta, logsumexp(lp))
     return step, plain, beta
+
+
+def _newton(
+    x: torch.Tensor, plain: torch.Tensor, p: _Params, beta: torch.Tensor, lp: torch.Tensor, q: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The increment of points ``x (... x S x C x n)`` that mean-shift approaches slowly: the Newton
+    increment on ``log p`` where its Hessian is negative definite, else the mean-shift increment
+    ``plain`` stretched by ``beta (... x S x 1 x 1)``; each taken only if it climbs
+    (``log p`` does not decrease), otherwise ``plain`` (which always does). Returns it and the next
+    ``beta`` (doubled while stretched steps climb, as :func:`_stretch`).
+
+    With normalised responsibilities ``r``, ``q_k = Σ_k^{-1}(μ_k - x)`` (``(... x S x K x C x n)``),
+    ``g = Σ r_k q_k`` and ``A = Σ r_k Σ_k^{-1}`` (block diagonal):
+    ``-∇² log p = A + g g^T - Σ r_k q_k q_k^T``, dense over the ``D = C n`` coordinates (the
+    rank-``K`` terms couple the blocks). The mean-shift fixed points are its stationary points, so
+    the modes are the same; near one the Newton steps converge quadratically where mean-shift
+    crawls (components that overlap)."""
+    neg_h, g = _neg_hessian(p, lp, q)
+    L, info = torch.linalg.cholesky_ex(neg_h)
+    nd = (info == 0).reshape(beta.shape)
+    newton = torch.cholesky_solve(g.unsqueeze(-1), L).reshape(x.shape)
+    cand = torch.where(nd, newton, beta * plain)
+    climbs = (logsumexp(_terms(x + cand, p)[0]) >= logsumexp(lp)).reshape(beta.shape)
+    beta = torch.where(climbs & ~nd, (2.0 * beta).clamp_max(1024.0), torch.ones_like(beta))
+    return torch.where(climbs, cand, plain), beta
 
 
 def _masked_iteration(
@@ -326,6 +357,22 @@ def _masked_while(x: torch.Tensor, p: _Params, max_iter: int, tol: float) -> tup
         state = tuple(while_loop(cond, body, state))
     _, x, _, counts, _ = state
     return x, counts
+
+
+def _neg_hessian(p: _Params, lp: torch.Tensor, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``-∇² log p (... x S x D x D)`` and ``∇ log p (... x S x D)`` at the points whose terms
+    (:func:`_terms`) are ``lp (... x S x K)`` and ``q (... x S x K x C x n)`` (general blocks)."""
+    assert p.prec is not None
+    C, n = q.shape[-2], q.shape[-1]
+    D = C * n
+    r = _softmax(lp)  # ... S K
+    qf = q.flatten(-2)  # ... S K D
+    g = (r.unsqueeze(-1) * qf).sum(-2)  # ... S D
+    prec = p.prec.mT if p.sym else p.prec  # ... K C n n
+    A = (r @ prec.flatten(-3)).unflatten(-1, (C, n, n))  # ... S C n n
+    eye_c = torch.eye(C, dtype=q.dtype, device=q.device).reshape(C, 1, C, 1)
+    blocks = (A.unsqueeze(-2) * eye_c).reshape(*A.shape[:-3], D, D)  # A as a dense block diagonal
+    return blocks + g.unsqueeze(-1) * g.unsqueeze(-2) - (r.unsqueeze(-1) * qf).mT @ qf, g
 
 
 def _stretch(x: torch.Tensor, step: torch.Tensor, p: _Params, beta: torch.Tensor, lse: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -1,0 +1,53 @@
+"""The general-block mode search's safeguarded Newton steps (issue 8): the Hessian against autograd,
+the modes against plain mean-shift run to convergence."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from gsc_torch import GaussianMixture, find_modes, modes
+from gsc_torch.linalg import block_half_log_det
+from gsc_torch.modes import _neg_hessian, _params, _terms, local_origin
+from gsc_torch.testing import random_mixture
+
+
+@pytest.mark.parametrize("blocks, n", [(1, 4), (2, 3), (3, 5)])
+def test_negative_hessian_of_log_p_equals_autograd(blocks: int, n: int) -> None:
+    torch.manual_seed(0)
+    gm = random_mixture((5,), K=4, D=blocks * n, blocks=blocks, spread=0.8)
+    tril = gm.block_scale_tril
+    p = _params(gm.loc_blocks, tril, gm.log_weights - block_half_log_det(tril))
+    x = gm.loc[..., :3, :] + 0.3 * torch.randn(5, 3, blocks * n, dtype=torch.float64)  # 3 points per problem
+    lp, q = _terms(x.reshape(5, 3, blocks, n), p)
+    neg_h, g = _neg_hessian(p, lp, q[0])
+    for b in range(5):
+        for s in range(3):
+            one = GaussianMixture(gm.logits[b], gm.loc[b], block_covariance=gm.block_covariance[b])
+            xs = x[b, s].clone().requires_grad_(True)
+            grad = torch.autograd.grad(one.log_prob(xs), xs)[0]
+            hess = torch.autograd.functional.hessian(one.log_prob, x[b, s])
+            torch.testing.assert_close(g[b, s], grad, rtol=1e-9, atol=1e-10)
+            torch.testing.assert_close(neg_h[b, s], -hess, rtol=1e-9, atol=1e-10)
+
+
+@pytest.mark.parametrize("blocks, n", [(2, 3), (2, 6)])
+def test_newton_steps_reach_the_mean_shift_modes_in_fewer_iterations(blocks: int, n: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    torch.manual_seed(1)
+    # overlapping components: where mean-shift crawls
+    gm = random_mixture((48,), K=4, D=blocks * n, blocks=blocks, spread=0.5)
+    fast = find_modes(gm, max_iter=100)
+    with monkeypatch.context() as m:
+        m.setattr(modes, "_NEWTON_AFTER", 10**6)  # plain mean-shift throughout
+        slow = find_modes(gm, max_iter=20000, tol=1e-13)
+    assert int(slow.point_iterations.max()) < 20000  # converged
+    origin = local_origin(gm.logits, gm.loc)
+    scale = 1.0 + (slow.modes - origin.unsqueeze(-2)).abs().amax(-1)
+    assert float(((fast.modes - slow.modes).abs().amax(-1) / scale).max()) < 1e-7
+    assert bool((fast.log_prob >= slow.log_prob - 1e-10).all())
+    assert int(fast.point_iterations.max()) < 100  # no point reaches the cap
+    with monkeypatch.context() as m:
+        m.setattr(modes, "_NEWTON_AFTER", 10**6)
+        plain = find_modes(gm, max_iter=100)  # the default tolerance, mean-shift only
+    assert fast.point_iterations.double().mean() < plain.point_iterations.double().mean()
+    assert int(fast.point_iterations.max()) < int(plain.point_iterations.max())
