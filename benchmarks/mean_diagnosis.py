@@ -112,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
         z = o - o[:, :1]
         iwp = [(iwp_kernel(t, q, model.pos_var, model.vel_var), r) for r in levels]
         mine, _ = evidence_average(iwp, z, To)
-        if abs(ade(mine + o[:, :1]) - ade(base.mean)) > 1e-6:  # the same conditioning as the model's
+        if not torch.allclose(mine + o[:, :1], base.mean, rtol=0.0, atol=1e-6):  # the same conditioning as the model's
             raise RuntimeError(f"{scene}: the IWP re-derivation disagrees with the model's base GP")
         row = [ade(cv), ade(base.mean), ade(ml)]
         jump_cells = []

@@ -41,7 +41,8 @@ from .mixture import GaussianMixture
 __all__ = ["ModeSearchResult", "find_modes"]
 
 # Mean-shift iterations before the points still moving (the slow ones) switch to accelerated steps:
-# safeguarded Newton for one 2 x 2 block, stretched mean-shift steps otherwise (both climb).
+# safeguarded Newton (one 2 x 2 block in closed form, general blocks over all D coordinates), else
+# stretched mean-shift steps (several 2 x 2 blocks; points where Newton does not apply); all climb.
 _NEWTON_AFTER = 5
 
 
@@ -409,7 +410,7 @@ def _active_set(
     beta = torch.ones(work.numel(), 1, 1, 1, dtype=x.dtype, device=x.device)
     it = 0
     for it in range(1, max_iter + 1 if work.numel() else 1):
-        # the slow points (past _NEWTON_AFTER iterations): stretched while that climbs (_stretch)
+        # the slow points (past _NEWTON_AFTER iterations): Newton or stretched steps that climb (_advance)
         step, plain, beta = _advance(xw, pw, beta, it > _NEWTON_AFTER)
         new = xw + step
         counts = counts.index_add(0, work, active.long())

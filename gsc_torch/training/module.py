@@ -4,7 +4,7 @@ Fitting happens in three parts:
 
 1. **Initialisation** (:meth:`HumanIntentLightningModule.setup`, every rank on the full training
    set, deterministic): the intention offsets by k-means of the heading-frame residuals per unit
-   speed and their frequencies; scene goals and goal statistics only with ``num_goals > 0``.
+   speed, each window weighted by its squared speed (``kmeans_weighting``), and their frequencies; scene goals and goal statistics only with ``num_goals > 0``.
 2. **Learned parameters** (``training_step``): full-batch L-BFGS on the exact mixture NLL of the
    true futures given the prefixes (:func:`gsc_torch.models.human.mixture_nll`). Each process
    holds a shard of the windows; its loss is ``(shard NLL) * world_size / (global windows x

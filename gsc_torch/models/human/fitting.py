@@ -152,8 +152,8 @@ def init_modes(
 
     A centre ``c`` predicts the offset ``s c`` in metres for a walker of speed ``s``, whose residual
     per unit speed is ``x``: its squared error is ``s² |x - c|²``. With ``weighting="metres"`` (the
-    default) each window weighs ``s²``, so the centres minimise the squared error in metres, what
-    best-of-K scores; the assignment (nearest centre) is the same either way. ``"unit_speed"``
+    default) each window weighs ``s²``, so the free centres minimise the squared error in metres,
+    what best-of-K scores (the fixed first one stays the unweighted median); the assignment (nearest centre) is the same either way. ``"unit_speed"``
     weighs every window alike (see :data:`KMEANS_WEIGHTINGS`).
     """
     if weighting not in KMEANS_WEIGHTINGS:
