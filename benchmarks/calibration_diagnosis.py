@@ -25,7 +25,6 @@ Usage::
 
 from __future__ import annotations
 
-import argparse
 import math
 import sys
 import time
@@ -33,6 +32,7 @@ import warnings
 from pathlib import Path
 
 import torch
+from _diagnosis import resolve_data_root, scene_parser
 
 NOMINAL = (1.0 - math.exp(-0.5), 1.0 - math.exp(-2.0))
 
@@ -146,10 +146,7 @@ def row(label: str, s: dict[str, torch.Tensor], sel: torch.Tensor) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--data-root", default=None, help="folder holding eth_ucy/ (default: $GSC_DATA_ROOT)")
-    p.add_argument("--scenes", nargs="+", default=["eth", "hotel", "univ", "zara1", "zara2"])
-    p.add_argument("--checkpoint", default="checkpoints/human_loo_{scene}.pt", help="checkpoint per scene ({scene} is replaced)")
+    p = scene_parser(__doc__)
     p.add_argument("--tol", type=float, default=1e-3, help="second difference (m) below which a step is exactly linear")
     p.add_argument("--scales", type=int, default=0, help="also fit and score an S-scale mixture per component (0 = no)")
     p.add_argument(
@@ -163,12 +160,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     warnings.filterwarnings("ignore", message=r".*does not have many workers")
     torch.set_num_threads(args.threads)
-    from gsc_torch.data import data_root
-
-    try:
-        root = data_root(args.data_root)
-    except FileNotFoundError as e:  # its message names the variable and what is missing
-        print(f"{e} (or pass --data-root)", file=sys.stderr)
+    root = resolve_data_root(args.data_root)
+    if root is None:
         return 2
     from gsc_torch.models import HumanIntentModel, KalmanFilterCV
     from gsc_torch.training import TrajectoryDataModule

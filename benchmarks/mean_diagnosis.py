@@ -26,7 +26,6 @@ Usage::
 
 from __future__ import annotations
 
-import argparse
 import math
 import sys
 import time
@@ -34,6 +33,7 @@ import warnings
 from pathlib import Path
 
 import torch
+from _diagnosis import resolve_data_root, scene_parser
 
 
 def iwp_kernel(t: torch.Tensor, q: float, pos_var: float, vel_var: float) -> torch.Tensor:
@@ -69,21 +69,14 @@ def evidence_average(specs: list[tuple[torch.Tensor, float]], z: torch.Tensor, t
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--data-root", default=None, help="folder holding eth_ucy/ (default: $GSC_DATA_ROOT)")
-    p.add_argument("--scenes", nargs="+", default=["eth", "hotel", "univ", "zara1", "zara2"])
-    p.add_argument("--checkpoint", default="checkpoints/human_loo_{scene}.pt", help="checkpoint per scene ({scene} is replaced)")
+    p = scene_parser(__doc__)
     p.add_argument("--jump-scales", nargs="+", type=float, default=[0.25, 1.0, 4.0], help="q_j / q of the velocity-jump GP")
     p.add_argument("--threads", type=int, default=1)
     args = p.parse_args(argv)
     warnings.filterwarnings("ignore", message=r".*does not have many workers")
     torch.set_num_threads(args.threads)
-    from gsc_torch.data import data_root
-
-    try:
-        root = data_root(args.data_root)
-    except FileNotFoundError as e:  # its message names the variable and what is missing
-        print(f"{e} (or pass --data-root)", file=sys.stderr)
+    root = resolve_data_root(args.data_root)
+    if root is None:
         return 2
     from gsc_torch.models import HumanIntentModel
     from gsc_torch.training import TrajectoryDataModule

@@ -15,12 +15,12 @@ Usage::
 
 from __future__ import annotations
 
-import argparse
 import math
 import sys
 import time
 
 import torch
+from _diagnosis import resolve_data_root, scene_parser
 
 
 def nearest_threat(rec, agent: str, t0: float, dt: float, p: torch.Tensor, v: torch.Tensor, horizon_s: float) -> tuple[float, float, float]:
@@ -45,20 +45,15 @@ def nearest_threat(rec, agent: str, t0: float, dt: float, p: torch.Tensor, v: to
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--data-root", default=None, help="folder holding eth_ucy/ (default: $GSC_DATA_ROOT)")
-    p.add_argument("--scenes", nargs="+", default=["eth", "hotel", "univ", "zara1", "zara2"])
-    p.add_argument("--checkpoint", default="checkpoints/human_loo_{scene}.pt")
+    p = scene_parser(__doc__)
     p.add_argument("--windows", type=int, default=3000, help="windows sampled per scene (seeded)")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
-    from gsc_torch.data import data_root, extract_windows, load_scene
+    from gsc_torch.data import extract_windows, load_scene
     from gsc_torch.models import HumanIntentModel
 
-    try:
-        root = data_root(args.data_root)
-    except FileNotFoundError as e:  # its message names the variable and what is missing
-        print(f"{e} (or pass --data-root)", file=sys.stderr)
+    root = resolve_data_root(args.data_root)
+    if root is None:
         return 2
     t_start = time.perf_counter()
     print("Neighbour signal in the most likely mode's end-point error (metres; windows faster than 0.5 m/s)")
