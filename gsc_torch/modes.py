@@ -303,7 +303,11 @@ def _newton(
     crawls (components that overlap)."""
     neg_h, g = _neg_hessian(p, lp, q)
     L, info = torch.linalg.cholesky_ex(neg_h)
-    nd = (info == 0).reshape(beta.shape)
+    ok = info == 0
+    # where the factorisation failed, solve with the identity instead (finite values and gradients;
+    # that branch is not taken)
+    L = torch.where(ok[..., None, None], L, torch.eye(L.shape[-1], dtype=L.dtype, device=L.device))
+    nd = ok.reshape(beta.shape)
     newton = torch.cholesky_solve(g.unsqueeze(-1), L).reshape(x.shape)
     cand = torch.where(nd, newton, beta * plain)
     climbs = (logsumexp(_terms(x + cand, p)[0]) >= logsumexp(lp)).reshape(beta.shape)

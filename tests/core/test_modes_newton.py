@@ -51,3 +51,22 @@ def test_newton_steps_reach_the_mean_shift_modes_in_fewer_iterations(blocks: int
         plain = find_modes(gm, max_iter=100)  # the default tolerance, mean-shift only
     assert fast.point_iterations.double().mean() < plain.point_iterations.double().mean()
     assert int(fast.point_iterations.max()) < int(plain.point_iterations.max())
+
+
+def test_gradients_stay_finite_where_the_hessian_is_not_negative_definite(monkeypatch: pytest.MonkeyPatch) -> None:
+    torch.manual_seed(2)
+    gm = random_mixture((32,), K=4, D=6, blocks=2, spread=0.9)
+    indefinite = []
+    real = modes._neg_hessian
+
+    def spy(p, lp, q):  # type: ignore[no-untyped-def]
+        neg_h, g = real(p, lp, q)
+        indefinite.append(bool((torch.linalg.eigvalsh(neg_h.detach()) <= 0).any()))
+        return neg_h, g
+
+    monkeypatch.setattr(modes, "_neg_hessian", spy)
+    loc = gm.loc.clone().requires_grad_(True)
+    res = find_modes(GaussianMixture(gm.logits, loc, block_covariance=gm.block_covariance))
+    assert any(indefinite)  # some slow point met a Hessian that is not negative definite
+    (grad,) = torch.autograd.grad(res.modes.sum(), loc)
+    assert bool(torch.isfinite(grad).all())
