@@ -30,20 +30,65 @@ packages with AOTInductor, giving the eager result.
 
 from __future__ import annotations
 
+import contextlib
 import math
-from typing import Callable, NamedTuple
+from typing import Callable, Iterator, NamedTuple
 
 import torch
 
 from .linalg import LOG_2PI, _is_tracing, block_half_log_det, cholesky_solve, exp_shifted, logsumexp
 from .mixture import GaussianMixture
 
-__all__ = ["ModeSearchResult", "find_modes"]
+__all__ = ["ModeSearchResult", "find_modes", "record_iterations"]
 
 # Mean-shift iterations before the points still moving (the slow ones) switch to accelerated steps:
 # safeguarded Newton (one 2 x 2 block in closed form, general blocks over all D coordinates), else
 # stretched mean-shift steps (several 2 x 2 blocks; points where Newton does not apply); all climb.
 _NEWTON_AFTER = 5
+
+
+# the active record_iterations() lists (eager searches append to each)
+_RECORDERS: list[list[tuple[torch.Tensor, int]]] = []
+
+
+@contextlib.contextmanager
+def record_iterations() -> Iterator[list[tuple[torch.Tensor, int]]]:
+    """Collect the iterations of every mode search run eagerly inside the block.
+
+    Every search (:func:`find_modes`, and the default ``argmax="mode"`` of
+    :class:`~gsc_torch.GSCArbiter`) appends ``(counts, max_iter)``: an int64 tensor with the
+    iterations of each start it searched, in the search's own order (starts the arbiter skips, of
+    padded slots or stopped problems, are left out), and its cap. For reporting convergence on a workload, e.g.
+    ``benchmarks/bench_eval.py``; traced programs and the Python-float path of one planar float64
+    problem are not recorded.
+
+    Example:
+        >>> import torch
+        >>> from gsc_torch import find_modes
+        >>> from gsc_torch.modes import record_iterations
+        >>> from gsc_torch.testing import random_mixture
+        >>> with record_iterations() as rec:
+        ...     res = find_modes(random_mixture((4,), K=3, D=2))
+        >>> rec[0][0].numel(), rec[0][1]
+        (12, 100)
+    """
+    rec: list[tuple[torch.Tensor, int]] = []
+    _RECORDERS.append(rec)
+    try:
+        yield rec
+    finally:
+        _RECORDERS.remove(rec)
+
+
+def _record(counts: torch.Tensor, run: torch.Tensor | None, max_iter: int) -> None:
+    """Hand ``counts`` (of the points ``run``, default all) to the active :func:`record_iterations`."""
+    if not _RECORDERS or _is_tracing():
+        return
+    c = counts.detach().flatten()
+    if run is not None:
+        c = c[run.flatten()]
+    for rec in _RECORDERS:
+        rec.append((c.cpu(), int(max_iter)))
 
 
 class ModeSearchResult(NamedTuple):
@@ -267,6 +312,7 @@ def _mode_search(
         x, counts, it = _masked_loop(x, p, max_iter, tol, run)
     else:
         x, counts, it = _active_set(x, p, max_iter, tol, run)
+    _record(counts, None if traced else run, max_iter)
     return x.reshape(*batch, S, D), _log_prob(x, p), it, counts
 
 
@@ -609,6 +655,7 @@ def _cols_search(
                 x1, x2, active, counts, beta = masked_iteration(x1, x2, active, counts, beta, it > early)
                 if not bool(active.any()):
                     break
+        _record(counts, run, max_iter)
         return x1, x2, _cols_log_prob(x1, x2, p), counts
     # active set (see _active_set): frozen by a mask, compacted when at most half still moves
     Q = N // repeat  # the columns of p
@@ -661,6 +708,7 @@ def _cols_search(
     else:
         out1, out2 = out1.index_copy(-1, work, w1), out2.index_copy(-1, work, w2)
     log_prob = flat(_cols_log_prob(grid(out1), grid(out2), shared)) if repeat > 1 else _cols_log_prob(out1, out2, p)
+    _record(counts, run, max_iter)
     return out1, out2, log_prob, counts
 
 

@@ -70,3 +70,31 @@ def test_gradients_stay_finite_where_the_hessian_is_not_negative_definite(monkey
     assert any(indefinite)  # some slow point met a Hessian that is not negative definite
     (grad,) = torch.autograd.grad(res.modes.sum(), loc)
     assert bool(torch.isfinite(grad).all())
+
+
+def test_record_iterations_collects_every_searched_start() -> None:
+    from gsc_torch import GSCArbiter
+    from gsc_torch.modes import record_iterations
+
+    torch.manual_seed(3)
+    general = random_mixture((6,), K=3, D=6, blocks=2, spread=0.5)
+    planar = random_mixture((6,), K=3, D=2, spread=0.5)
+    with record_iterations() as rec:
+        a, b = find_modes(general), find_modes(planar)
+    assert [int(m) for _, m in rec] == [100, 100]
+    for (got, _), res in zip(rec, (a, b)):  # the same counts (in the search's own order)
+        assert torch.equal(got.sort().values, res.point_iterations.flatten().sort().values)
+    # the arbiter's search: only the kept starts of problems that do not stop
+    human = random_mixture((16,), K=3, D=24, blocks=2, spread=0.6)
+    robot = random_mixture((16,), K=4, D=24, blocks=2, spread=0.6)
+    with record_iterations() as rec:
+        out = GSCArbiter()(human, robot)
+        with record_iterations() as inner:
+            GSCArbiter()(human, robot)
+    searched = int(((out.pairs[..., 0] >= 0) & ~out.stop[:, None]).sum())
+    assert len(rec) == 2 and len(inner) == 1
+    assert rec[0][0].numel() == searched and torch.equal(rec[0][0], rec[1][0]) and torch.equal(inner[0][0], rec[0][0])
+    assert bool((rec[0][0] >= 1).all())
+    with record_iterations() as after:
+        pass
+    assert after == []
