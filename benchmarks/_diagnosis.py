@@ -5,19 +5,34 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from pathlib import Path
 
 SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
 
 
-def scene_parser(doc: str | None) -> argparse.ArgumentParser:
-    """A parser described by the first paragraph of ``doc``, with ``--data-root``, ``--scenes`` and
-    ``--checkpoint`` (``{scene}`` is replaced; default the shipped leave-one-scene-out files)."""
+def scene_parser(doc: str | None, threads: bool = True) -> argparse.ArgumentParser:
+    """A parser described by the first paragraph of ``doc``, with ``--data-root``, ``--scenes``,
+    ``--checkpoint`` (``{scene}`` is replaced; default the shipped leave-one-scene-out files) and,
+    with ``threads``, ``--threads`` (torch threads, default 1)."""
     p = argparse.ArgumentParser(description=(doc or "").split("\n\n")[0])
     p.add_argument("--data-root", default=None, help="folder holding eth_ucy/ (default: $GSC_DATA_ROOT)")
     p.add_argument("--scenes", nargs="+", default=list(SCENES))
     p.add_argument("--checkpoint", default="checkpoints/human_loo_{scene}.pt", help="checkpoint per scene ({scene} is replaced)")
+    if threads:
+        p.add_argument("--threads", type=int, default=1)
     return p
+
+
+def prepare(args: argparse.Namespace) -> Path | None:
+    """Quiet the data loaders' worker warning, set ``--threads`` (where the parser has it) and
+    resolve the data root (:func:`resolve_data_root`)."""
+    import torch
+
+    warnings.filterwarnings("ignore", message=r".*does not have many workers")
+    if getattr(args, "threads", None):
+        torch.set_num_threads(args.threads)
+    return resolve_data_root(args.data_root)
 
 
 def resolve_data_root(path: str | None) -> Path | None:

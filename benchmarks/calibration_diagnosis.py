@@ -28,11 +28,10 @@ from __future__ import annotations
 import math
 import sys
 import time
-import warnings
 from pathlib import Path
 
 import torch
-from _diagnosis import resolve_data_root, scene_parser
+from _diagnosis import prepare, scene_parser
 
 NOMINAL = (1.0 - math.exp(-0.5), 1.0 - math.exp(-2.0))
 
@@ -156,11 +155,8 @@ def main(argv: list[str] | None = None) -> int:
         help="training windows the scale mixture is fitted on (nonlinear: without the exactly linear futures)",
     )
     p.add_argument("--chunk", type=int, default=1024)
-    p.add_argument("--threads", type=int, default=1)
     args = p.parse_args(argv)
-    warnings.filterwarnings("ignore", message=r".*does not have many workers")
-    torch.set_num_threads(args.threads)
-    root = resolve_data_root(args.data_root)
+    root = prepare(args)
     if root is None:
         return 2
     from gsc_torch.models import HumanIntentModel, KalmanFilterCV

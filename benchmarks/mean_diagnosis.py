@@ -30,11 +30,10 @@ from __future__ import annotations
 import math
 import sys
 import time
-import warnings
 from pathlib import Path
 
 import torch
-from _diagnosis import resolve_data_root, scene_parser
+from _diagnosis import prepare, scene_parser
 
 
 def iwp_kernel(t: torch.Tensor, q: float, pos_var: float, vel_var: float) -> torch.Tensor:
@@ -73,11 +72,8 @@ def main(argv: list[str] | None = None) -> int:
     p = scene_parser(__doc__)
     p.add_argument("--jump-scales", nargs="+", type=float, default=[0.25, 1.0, 4.0], help="q_j / q of the velocity-jump GP")
     p.add_argument("--q-scales", nargs="+", type=float, default=[2.0, 4.0], help="also the IWP base with its intensity q times these")
-    p.add_argument("--threads", type=int, default=1)
     args = p.parse_args(argv)
-    warnings.filterwarnings("ignore", message=r".*does not have many workers")
-    torch.set_num_threads(args.threads)
-    root = resolve_data_root(args.data_root)
+    root = prepare(args)
     if root is None:
         return 2
     from gsc_torch.models import HumanIntentModel

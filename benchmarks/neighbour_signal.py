@@ -45,7 +45,7 @@ def nearest_threat(rec, agent: str, t0: float, dt: float, p: torch.Tensor, v: to
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = scene_parser(__doc__)
+    p = scene_parser(__doc__, threads=False)
     p.add_argument("--windows", type=int, default=3000, help="windows sampled per scene (seeded)")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)

@@ -192,12 +192,25 @@ def _step_terms(x: torch.Tensor, p: _Params, lp: torch.Tensor, q: tuple[torch.Te
         g1, g2 = (r * q1).sum(-2), (r * q2).sum(-2)
         det = a11 * a22 - a12 * a12
         return torch.stack([a22 * g1 - a12 * g2, a11 * g2 - a12 * g1], -1) / det.unsqueeze(-1)
+    _, A, g = _block_moments(p, lp, q[0])
+    return _block_step(A, g)
+
+
+def _block_moments(p: _Params, lp: torch.Tensor, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """General blocks: the normalised responsibilities ``w (... x S x K)``, ``A = Σ w_k Σ_k^{-1}``
+    ``(... x S x C x n x n)`` and ``g = Σ w_k q_k (... x S x C x n)`` from the terms of :func:`_terms`
+    (``q (... x S x K x C x n)``): what the mean-shift step and the Newton step share."""
     assert p.prec is not None
-    C, n = x.shape[-2], x.shape[-1]
-    w = r.squeeze(-1)  # ... S K: the responsibility sums as (batched) matrix products
+    C, n = q.shape[-2], q.shape[-1]
+    w = _softmax(lp)  # ... S K: the responsibility sums as (batched) matrix products
     prec = p.prec.mT if p.sym else p.prec  # the same values; row-major (a view) where symmetric
     A = (w @ prec.flatten(-3)).unflatten(-1, (C, n, n))  # ... S C n n
-    g = (r.unsqueeze(-1) * q[0]).sum(-3)  # ... S C n
+    g = (w[..., None, None] * q).sum(-3)  # ... S C n
+    return w, A, g
+
+
+def _block_step(A: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+    """The mean-shift increment ``A^{-1} g`` (block by block)."""
     LA, _ = torch.linalg.cholesky_ex(A)
     return cholesky_solve(g.unsqueeze(-1), LA).squeeze(-1)
 
@@ -324,16 +337,24 @@ def _advance(x: torch.Tensor, p: _Params, beta: torch.Tensor, late: bool) -> tup
         plain = _step(x, p)
         return plain, plain, beta
     lp, q = _terms(x, p)
-    plain = _step_terms(x, p, lp, q)
-    if p.mu is not None:
-        step, beta = _newton(x, plain, p, beta, lp, q[0])
-    else:
+    if p.mu is None:
+        plain = _step_terms(x, p, lp, q)
         step, beta = _stretch(x, plain, p, beta, logsumexp(lp))
+        return step, plain, beta
+    moments = _block_moments(p, lp, q[0])  # shared by both increments
+    plain = _block_step(*moments[1:])
+    step, beta = _newton(x, plain, p, beta, lp, q[0], moments)
     return step, plain, beta
 
 
 def _newton(
-    x: torch.Tensor, plain: torch.Tensor, p: _Params, beta: torch.Tensor, lp: torch.Tensor, q: torch.Tensor
+    x: torch.Tensor,
+    plain: torch.Tensor,
+    p: _Params,
+    beta: torch.Tensor,
+    lp: torch.Tensor,
+    q: torch.Tensor,
+    moments: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The increment of points ``x (... x S x C x n)`` that mean-shift approaches slowly: the Newton
     increment on ``log p`` where its Hessian is negative definite, else the mean-shift increment
@@ -346,8 +367,8 @@ def _newton(
     ``-∇² log p = A + g g^T - Σ r_k q_k q_k^T``, dense over the ``D = C n`` coordinates (the
     rank-``K`` terms couple the blocks). The mean-shift fixed points are its stationary points, so
     the modes are the same; near one the Newton steps converge quadratically where mean-shift
-    crawls (components that overlap)."""
-    neg_h, g = _neg_hessian(p, lp, q)
+    crawls (components that overlap). ``moments``: :func:`_block_moments` at ``x``."""
+    neg_h, g = _hessian_from_moments(*moments, q)
     L, info = torch.linalg.cholesky_ex(neg_h)
     ok = info == 0
     # where the factorisation failed, solve with the identity instead (finite values and gradients;
@@ -413,17 +434,17 @@ def _masked_while(x: torch.Tensor, p: _Params, max_iter: int, tol: float) -> tup
 def _neg_hessian(p: _Params, lp: torch.Tensor, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """``-∇² log p (... x S x D x D)`` and ``∇ log p (... x S x D)`` at the points whose terms
     (:func:`_terms`) are ``lp (... x S x K)`` and ``q (... x S x K x C x n)`` (general blocks)."""
-    assert p.prec is not None
+    return _hessian_from_moments(*_block_moments(p, lp, q), q)
+
+
+def _hessian_from_moments(w: torch.Tensor, A: torch.Tensor, g: torch.Tensor, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`_neg_hessian` from :func:`_block_moments`: ``-∇² log p = A + g g^T - Σ w_k q_k q_k^T``."""
     C, n = q.shape[-2], q.shape[-1]
     D = C * n
-    r = _softmax(lp)  # ... S K
-    qf = q.flatten(-2)  # ... S K D
-    g = (r.unsqueeze(-1) * qf).sum(-2)  # ... S D
-    prec = p.prec.mT if p.sym else p.prec  # ... K C n n
-    A = (r @ prec.flatten(-3)).unflatten(-1, (C, n, n))  # ... S C n n
+    qf, gf = q.flatten(-2), g.flatten(-2)  # ... S K D, ... S D
     eye_c = torch.eye(C, dtype=q.dtype, device=q.device).reshape(C, 1, C, 1)
     blocks = (A.unsqueeze(-2) * eye_c).reshape(*A.shape[:-3], D, D)  # A as a dense block diagonal
-    return blocks + g.unsqueeze(-1) * g.unsqueeze(-2) - (r.unsqueeze(-1) * qf).mT @ qf, g
+    return blocks + gf.unsqueeze(-1) * gf.unsqueeze(-2) - (w.unsqueeze(-1) * qf).mT @ qf, gf
 
 
 def _stretch(x: torch.Tensor, step: torch.Tensor, p: _Params, beta: torch.Tensor, lse: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

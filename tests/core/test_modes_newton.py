@@ -57,14 +57,14 @@ def test_gradients_stay_finite_where_the_hessian_is_not_negative_definite(monkey
     torch.manual_seed(2)
     gm = random_mixture((32,), K=4, D=6, blocks=2, spread=0.9)
     indefinite = []
-    real = modes._neg_hessian
+    real = modes._hessian_from_moments  # what the Newton step factorises
 
-    def spy(p, lp, q):  # type: ignore[no-untyped-def]
-        neg_h, g = real(p, lp, q)
+    def spy(*args):  # type: ignore[no-untyped-def]
+        neg_h, g = real(*args)
         indefinite.append(bool((torch.linalg.eigvalsh(neg_h.detach()) <= 0).any()))
         return neg_h, g
 
-    monkeypatch.setattr(modes, "_neg_hessian", spy)
+    monkeypatch.setattr(modes, "_hessian_from_moments", spy)
     loc = gm.loc.clone().requires_grad_(True)
     res = find_modes(GaussianMixture(gm.logits, loc, block_covariance=gm.block_covariance))
     assert any(indefinite)  # some slow point met a Hessian that is not negative definite

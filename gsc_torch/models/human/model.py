@@ -497,14 +497,15 @@ class HumanIntentModel(nn.Module):
             ref = o[:, 0]
             z = o - ref[:, None]
             valid = torch.ones(B, To, dtype=torch.bool, device=o.device)
-            return _Prefix(o, valid, True, ref, z, z.permute(1, 0, 2).reshape(1, To, 2 * B) if To > 1 else None)
-        valid = check_observations(obs)
-        o = obs.to(torch.float64)
-        B = o.shape[0]
-        first = valid.to(torch.int64).argmax(-1)
-        ref = o[torch.arange(B, device=o.device), first]  # B 2
-        z = torch.where(valid[..., None], o - ref[:, None], torch.zeros((), dtype=torch.float64, device=o.device))
-        full, To = bool(valid.all()), o.shape[1]
+            full = True
+        else:
+            valid = check_observations(obs)
+            o = obs.to(torch.float64)
+            B, To, _ = o.shape
+            first = valid.to(torch.int64).argmax(-1)
+            ref = o[torch.arange(B, device=o.device), first]  # B 2
+            z = torch.where(valid[..., None], o - ref[:, None], torch.zeros((), dtype=torch.float64, device=o.device))
+            full = bool(valid.all())
         return _Prefix(o, valid, full, ref, z, z.permute(1, 0, 2).reshape(1, To, 2 * B) if full and To > 1 else None)
 
     def condition(
