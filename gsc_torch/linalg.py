@@ -180,10 +180,23 @@ def exp_shifted(d: torch.Tensor) -> torch.Tensor:
     lo = _EXP_FLOOR_ARG.get(d.dtype)
     if lo is None or _is_tracing():
         return d.exp()
-    floor = _EXP_FLOOR.get(d.dtype)
-    if floor is None:  # e^lo as the vectorised kernel computes it (a lane of a 64-vector)
-        floor = _EXP_FLOOR[d.dtype] = float(torch.full((64,), lo, dtype=d.dtype).exp()[0])
-    return d.clamp_min(lo).exp() - floor
+    return d.clamp_min(lo).exp() - _exp_floor(d.dtype, lo)
+
+
+def exp_shifted_(d: torch.Tensor) -> torch.Tensor:
+    """:func:`exp_shifted` in place (eagerly; the same values): ``d`` overwritten and returned."""
+    lo = _EXP_FLOOR_ARG.get(d.dtype)
+    if lo is None:
+        return d.exp_()
+    return d.clamp_min_(lo).exp_().sub_(_exp_floor(d.dtype, lo))
+
+
+def _exp_floor(dtype: torch.dtype, lo: float) -> float:
+    """``e^lo`` as the vectorised kernel computes it (a lane of a 64-vector), cached per dtype."""
+    floor = _EXP_FLOOR.get(dtype)
+    if floor is None:
+        floor = _EXP_FLOOR[dtype] = float(torch.full((64,), lo, dtype=dtype).exp()[0])
+    return floor
 
 
 def _small_rows(x: torch.Tensor) -> bool:

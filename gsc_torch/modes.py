@@ -36,6 +36,7 @@ from typing import Callable, Iterator, NamedTuple
 
 import torch
 
+from ._inplace import cols_active_set_
 from .linalg import LOG_2PI, _is_tracing, block_half_log_det, cholesky_solve, exp_shifted, logsumexp
 from .mixture import GaussianMixture
 
@@ -45,6 +46,10 @@ __all__ = ["ModeSearchResult", "find_modes", "record_iterations"]
 # safeguarded Newton (one 2 x 2 block in closed form, general blocks over all D coordinates), else
 # stretched mean-shift steps (several 2 x 2 blocks; points where Newton does not apply); all climb.
 _NEWTON_AFTER = 5
+
+# Eager 2 x 2 searches without autograd run on reused buffers (gsc_torch._inplace, the same values);
+# False runs the functional iteration everywhere (tests compare the two).
+_REUSE_BUFFERS = True
 
 
 # the active record_iterations() lists (eager searches append to each)
@@ -682,6 +687,8 @@ def _cols_search(
         _record(counts, run, max_iter)
         return x1, x2, _cols_log_prob(x1, x2, p), counts
     # active set (see _active_set): frozen by a mask, compacted when at most half still moves
+    # (contiguous operands: both iterations below then lay out every intermediate alike)
+    p, x1, x2 = _Cols(*(t.contiguous() for t in p)), x1.contiguous(), x2.contiguous()
     Q = N // repeat  # the columns of p
     # the whole set with shared columns: points as (C x repeat x Q), p broadcast as (k x C x 1 x Q)
     shared = _Cols(p.lw.unsqueeze(1), *(t.unsqueeze(2) for t in p[1:])) if repeat > 1 else p
@@ -690,8 +697,15 @@ def _cols_search(
 
     def gather(idx: torch.Tensor) -> _Cols:  # the parameters of the points idx
         col = idx % Q if repeat > 1 else idx
-        return _Cols(*(t[..., col] for t in p))
+        return _Cols(*(t.index_select(-1, col) for t in p))
 
+    if _REUSE_BUFFERS and not (torch.is_grad_enabled() and any(t.requires_grad for t in (x1, x2, *p))):
+        # no autograd: the same iteration on buffers reused across iterations (the same values)
+        out1, out2, log_prob, counts = cols_active_set_(
+            x1, x2, p, gather, max_iter=max_iter, tol=tol, newton_after=_NEWTON_AFTER, run=run, repeat=repeat
+        )
+        _record(counts, run, max_iter)
+        return out1, out2, log_prob, counts
     out1, out2 = x1, x2
     work = torch.arange(N, device=x1.device)
     whole = True  # the working set is every point, in order (work = arange(N))
