@@ -3,7 +3,7 @@
 :func:`gsc_torch.modes._cols_search`'s active set, operation for operation, but every
 intermediate is written into a buffer that lives for the whole search (``out=`` and in-place
 ATen calls) instead of a fresh tensor per operation. The values are the same bit for bit (the same
-kernels on the same operands in the same order; ``tests/core/test_modes.py`` checks it against the
+kernels on the same operands in the same order; ``tests/core/test_inplace.py`` checks it against the
 functional iteration). Why: at large batches each intermediate of the functional step is a few
 hundred KiB to a few MiB, above glibc's mmap threshold, so every one is a fresh mapping whose
 pages fault on first touch. Measured on the ``D = 2``, ``4 x 4``, ``B = 16384`` benchmark
@@ -21,9 +21,6 @@ from typing import Callable, NamedTuple
 import torch
 
 from .linalg import LOG_2PI, exp_shifted_
-
-# Mean-shift iterations before the points still moving take the safeguarded Newton step (one
-# block); the value of gsc_torch.modes._NEWTON_AFTER, passed in by the caller.
 
 
 class _Buffers:

@@ -93,3 +93,18 @@ def test_exp_shifted_in_place_equals_exp_shifted(dtype) -> None:  # type: ignore
     d = -torch.rand(10_000, dtype=dtype) * 900.0
     d[::17] = float("-inf")
     assert torch.equal(exp_shifted_(d.clone()), exp_shifted(d))
+
+
+def test_inference_mode_inside_and_outside(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    torch.manual_seed(3)
+    h = random_mixture((600,), K=3, D=2, dtype=torch.float32, spread=1.5)
+    r = random_mixture((600,), K=4, D=2, dtype=torch.float32, spread=1.5)
+    monkeypatch.setattr(modes, "_REUSE_BUFFERS", False)
+    ref = GSCArbiter()(h, r).command
+    monkeypatch.setattr(modes, "_REUSE_BUFFERS", True)
+    with torch.inference_mode():
+        hi = GaussianMixture(h.logits.clone(), h.loc.clone(), covariance_matrix=h.covariance_matrix.clone())
+        ri = GaussianMixture(r.logits.clone(), r.loc.clone(), covariance_matrix=r.covariance_matrix.clone())
+        inside = GSCArbiter()(hi, ri).command
+    outside = GSCArbiter()(hi, ri).command  # inference tensors used outside the mode
+    assert torch.equal(inside, ref) and torch.equal(outside, ref)
