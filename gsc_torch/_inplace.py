@@ -170,7 +170,7 @@ def cols_active_set_(
     pw = p
     if run is not None and not bool(run.all()):
         work = run.nonzero().squeeze(-1)
-        w1, w2, beta, active = x1[:, work], x2[:, work], beta[work], active[work]
+        w1, w2, beta, active = (t.index_select(-1, work) for t in (x1, x2, beta, active))
         pw, whole = gather(work), False
         out1, out2 = x1.clone(), x2.clone()
     else:
@@ -213,7 +213,7 @@ def cols_active_set_(
                 out1.index_copy_(-1, work, w1)
                 out2.index_copy_(-1, work, w2)
             keep = active.nonzero().squeeze(-1)
-            work, w1, w2, beta = work[keep], w1[:, keep], w2[:, keep], beta[keep]
+            work, w1, w2, beta = (t.index_select(-1, keep) for t in (work, w1, w2, beta))
             pw, whole, all_active = gather(work), False, True
             active = torch.ones(keep.numel(), dtype=torch.bool, device=dev)
     if not whole:

@@ -461,6 +461,17 @@ def _stretch(x: torch.Tensor, step: torch.Tensor, p: _Params, beta: torch.Tensor
     return torch.where(climbs, cand, step), beta
 
 
+def _take0(t: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """``t[idx]`` (``idx`` along the first dimension) with ``t``'s memory layout, by ``index_select``
+    (about 3x faster than advanced indexing for the parameters' blocks); the precisions are
+    column-major where the search reads their transpose (``_Params.sym``)."""
+    if t.is_contiguous():
+        return t.index_select(0, idx)
+    if t.dim() > 2 and t.mT.is_contiguous():
+        return t.mT.index_select(0, idx).mT
+    return t[idx]
+
+
 def _active_set(
     x: torch.Tensor, p: _Params, max_iter: int, tol: float, run: torch.Tensor | None = None
 ) -> tuple[torch.Tensor, torch.Tensor, int]:
@@ -484,8 +495,8 @@ def _active_set(
     flat, counts = x.reshape(P * S, 1, C, n), counts.reshape(P * S)
     work = active.reshape(P * S).nonzero().squeeze(-1)  # flat indices of the working set
     if work.numel():
-        pw = _map(lambda t: t[work // S], p)
-        xw, beta = flat[work], beta.reshape(P * S, 1, 1, 1)[work]
+        pw = _map(lambda t: _take0(t, work // S), p)
+        xw, beta = flat.index_select(0, work), beta.reshape(P * S, 1, 1, 1).index_select(0, work)
         active = torch.ones(work.numel(), dtype=torch.bool, device=x.device)
         shared = it  # the iterations on shared parameters
         for it in range(shared + 1, max_iter + 1):
@@ -502,7 +513,8 @@ def _active_set(
             if 2 * n_active <= active.numel():  # compact: write back, keep only the moving points
                 flat = flat.index_copy(0, work, xw)
                 keep = active.nonzero().squeeze(-1)
-                work, xw, pw, beta = work[keep], xw[keep], _map(lambda t: t[keep], pw), beta[keep]
+                work, xw, beta = (t.index_select(0, keep) for t in (work, xw, beta))
+                pw = _map(lambda t: _take0(t, keep), pw)
                 active = torch.ones(keep.numel(), dtype=torch.bool, device=x.device)
         flat = flat.index_copy(0, work, xw)
     return flat.reshape(*batch, S, C, n), counts.reshape(*batch, S), it
@@ -697,7 +709,7 @@ def _cols_search(
 
     def gather(idx: torch.Tensor) -> _Cols:  # the parameters of the points idx
         col = idx % Q if repeat > 1 else idx
-        return _Cols(*(t.index_select(-1, col) for t in p))
+        return _Cols(*(t.gather(-1, col.expand(*t.shape[:-1], -1)) for t in p))  # gather: the fast kernel here
 
     if _REUSE_BUFFERS and not (torch.is_grad_enabled() and any(t.requires_grad for t in (x1, x2, *p))):
         # no autograd: the same iteration on buffers reused across iterations (the same values)
@@ -712,7 +724,7 @@ def _cols_search(
     pw, w1, w2 = p, x1, x2
     if run is not None and not bool(run.all()):  # only the points the caller reads
         work = run.nonzero().squeeze(-1)
-        w1, w2, beta = x1[:, work], x2[:, work], beta[work]
+        w1, w2, beta = x1.index_select(-1, work), x2.index_select(-1, work), beta.index_select(0, work)
         pw, whole = gather(work), False
         active = active[work]
     all_active = True  # every point of the working set active (no sync needed to know it)
@@ -738,7 +750,7 @@ def _cols_search(
         if 2 * n_active <= active.numel():
             out1, out2 = (w1, w2) if whole else (out1.index_copy(-1, work, w1), out2.index_copy(-1, work, w2))
             keep = active.nonzero().squeeze(-1)
-            work, w1, w2, beta = work[keep], w1[:, keep], w2[:, keep], beta[keep]
+            work, w1, w2, beta = (t.index_select(-1, keep) for t in (work, w1, w2, beta))
             pw, whole, all_active = gather(work), False, True
             active = torch.ones(keep.numel(), dtype=torch.bool, device=x1.device)
     if whole:
