@@ -15,33 +15,12 @@ the functional iteration.
 
 from __future__ import annotations
 
-import math
 from typing import Callable, NamedTuple
 
 import torch
 
+from .buffers import Workspace as _Buffers
 from .linalg import LOG_2PI, exp_shifted_
-
-
-class _Buffers:
-    """Named flat buffers handed out as views of the requested shape; a smaller request (the
-    working set shrinks) reuses the storage, so the search touches fresh memory only at compaction."""
-
-    def __init__(self, dtype: torch.dtype, device: torch.device) -> None:
-        self.dtype, self.device = dtype, device
-        self.flat: dict[tuple[str, torch.dtype], torch.Tensor] = {}
-        self.views: dict[tuple[str, tuple[int, ...], torch.dtype | None], torch.Tensor] = {}
-
-    def __call__(self, name: str, shape: tuple[int, ...], dtype: torch.dtype | None = None) -> torch.Tensor:
-        v = self.views.get((name, shape, dtype))  # the common case: the shape of the last iteration
-        if v is None:
-            dt = self.dtype if dtype is None else dtype
-            n = math.prod(shape)
-            f = self.flat.get((name, dt))
-            if f is None or f.numel() < n:
-                f = self.flat[(name, dt)] = torch.empty(n, dtype=dt, device=self.device)
-            v = self.views[(name, shape, dtype)] = f[:n].view(shape)
-        return v
 
 
 class _Step(NamedTuple):

@@ -44,6 +44,7 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
+from ..buffers import Workspace
 from ..geometry import arc_length, point_at_arc_length
 
 __all__ = ["HomotopyPlanner", "PlannerOutput", "homotopy_signature", "winding_angles"]
@@ -525,10 +526,14 @@ class HomotopyPlanner(nn.Module):
         return path + lat[..., None] * pb.normal[:, None, None, :]
 
     # ------------------------------------------------------------------ cost
-    def _evaluate(self, z: torch.Tensor, pb: _Problem, grad: bool = False) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+    def _evaluate(
+        self, z: torch.Tensor, pb: _Problem, grad: bool = False, ws: Workspace | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
         """Cost ``(B x N)`` of normalised paths ``z (2 x B x T x N)``; the smallest distance of each
         path to an obstacle's edge ``(B x N)`` (normalised units; None when ``grad``); and, if
-        ``grad``, the analytic gradient of the summed cost with respect to ``z``.
+        ``grad``, the analytic gradient of the summed cost with respect to ``z``. ``ws``: where the
+        obstacle terms' large intermediates are written (:class:`gsc_torch.buffers.Workspace`;
+        the optimiser passes one for all its iterations; the same values as fresh tensors).
 
         The layout (x and y in separate tensors, candidates innermost) makes every broadcast and
         reduction over obstacles and time a vectorised elementwise loop; with the analytic gradient
@@ -537,6 +542,7 @@ class HomotopyPlanner(nn.Module):
         """
         zx, zy = z[0], z[1]
         B, T, N = zx.shape
+        ws = Workspace(z.dtype, z.device) if ws is None else ws
         h = pb.step[:, None, None]  # B 1 1
         Zx = torch.nn.functional.pad(zx, (0, 0, 1, 0))  # B T+1 N (Z_0 = start = 0)
         Zy = torch.nn.functional.pad(zy, (0, 0, 1, 0))
@@ -574,33 +580,36 @@ class HomotopyPlanner(nn.Module):
             g = torch.stack(gout)
         if pb.px.shape[1] == 0:
             return total, None if grad else torch.full_like(total, float("inf")), g
-        # segment k runs from Z_k to Z_{k+1}, relative to a centre moving from p_k to p_{k+1}
-        ax = Zx[:, None, :-1] - pb.px  # B Mo T N
-        ay = Zy[:, None, :-1] - pb.py
+        # segment k runs from Z_k to Z_{k+1}, relative to a centre moving from p_k to p_{k+1};
+        # the (B x Mo x T x N) intermediates live in the workspace (the same memory every iteration)
+        big = (B, pb.px.shape[1], T, N)
+        ax = torch.sub(Zx[:, None, :-1], pb.px, out=ws("ax", big))  # B Mo T N
+        ay = torch.sub(Zy[:, None, :-1], pb.py, out=ws("ay", big))
         if pb.moving:
-            sx = dx[:, None] - pb.dpx
-            sy = dy[:, None] - pb.dpy
-            ss = (sx * sx).addcmul_(sy, sy)
+            sx = torch.sub(dx[:, None], pb.dpx, out=ws("sx", big))
+            sy = torch.sub(dy[:, None], pb.dpy, out=ws("sy", big))
+            ss = torch.mul(sx, sx, out=ws("ss", big)).addcmul_(sy, sy)
         else:  # static centres: the segments are the path's own, shared by all obstacles
             sx, sy = dx[:, None], dy[:, None]
             ss = (dx * dx + dy * dy)[:, None]
         # the point-to-segment distance of gsc_torch.geometry, fused in place on this layout
-        t = (ax * sx).addcmul_(ay, sy).div_(ss.clamp_min(_EPS)).clamp_(-1.0, 0.0)
+        den = torch.clamp_min(ss, _EPS, out=ws("den", tuple(ss.shape)))
+        t = torch.mul(ax, sx, out=ws("t", big)).addcmul_(ay, sy).div_(den).clamp_(-1.0, 0.0)
         t.neg_()
         cx = ax.addcmul_(t, sx)  # closest points (in place: a is not needed any more)
         cy = ay.addcmul_(t, sy)
-        dist = (cx * cx).addcmul_(cy, cy).add_(_EPS**2).sqrt_()
-        viol = (pb.reach - dist).clamp_min_(0.0)  # B Mo T N
-        total = total + self.w_collision * viol.square().sum((1, 2))
-        edge = None if grad else (dist - pb.radius_seg).amin(1).amin(1)
+        dist = torch.mul(cx, cx, out=ws("dist", big)).addcmul_(cy, cy).add_(_EPS**2).sqrt_()
+        viol = torch.sub(pb.reach, dist, out=ws("viol", big)).clamp_min_(0.0)  # B Mo T N
+        total = total + self.w_collision * torch.square(viol, out=ws("tmp", big)).sum((1, 2))
+        edge = None if grad else torch.sub(dist, pb.radius_seg, out=ws("tmp", big)).amin(1).amin(1)
         if grad:
             assert g is not None
             # Danskin: the closest point's parameter t is optimal, so only its explicit terms count
             gdist = viol.mul_(-2 * self.w_collision).div_(dist)
             gcx = cx.mul_(gdist)
             gcy = cy.mul_(gdist)
-            gbx = (gcx * t).sum(1)  # w.r.t. the segment's end Z_{k+1}
-            gby = (gcy * t).sum(1)
+            gbx = torch.mul(gcx, t, out=ws("tmp", big)).sum(1)  # w.r.t. the segment's end Z_{k+1}
+            gby = torch.mul(gcy, t, out=ws("tmp", big)).sum(1)
             gax = gcx.sum(1) - gbx  # w.r.t. its start Z_k
             gay = gcy.sum(1) - gby
             g[0] += gbx
@@ -657,18 +666,22 @@ class HomotopyPlanner(nn.Module):
         m = torch.zeros_like(z)
         v = torch.zeros_like(z)
         b1, b2, eps = 0.9, 0.99, 1e-8
+        ws = Workspace(z.dtype, z.device)  # every iteration's large intermediates, reused
+        step, root = torch.empty_like(z), torch.empty_like(z)
         for it in range(self.iterations + 1):
-            cost, _, g = self._evaluate(z, pb, grad=it < self.iterations)
+            cost, _, g = self._evaluate(z, pb, grad=it < self.iterations, ws=ws)
             better = cost < best_cost
-            best = torch.where(better[None, :, None, :], z, best)
+            torch.where(better[None, :, None, :], z, best, out=best)
             best_cost = torch.where(better, cost, best_cost)
             if g is None:
                 break
             m.mul_(b1).add_(g, alpha=1 - b1)
             v.mul_(b2).addcmul_(g, g, value=1 - b2)
             lr = self.lr * (1.0 - 0.9 * it / max(self.iterations - 1, 1))
-            step = (lr / (1 - b1 ** (it + 1))) * m / ((v / (1 - b2 ** (it + 1))).sqrt_().add_(eps))
-            z = z - step
+            # step = (lr / (1 - b1^(it+1))) m / (sqrt(v / (1 - b2^(it+1))) + eps), in place
+            torch.mul(m, lr / (1 - b1 ** (it + 1)), out=step)
+            step.div_(torch.div(v, 1 - b2 ** (it + 1), out=root).sqrt_().add_(eps))
+            z.sub_(step)
         return best
 
     @staticmethod

@@ -108,3 +108,17 @@ def test_inference_mode_inside_and_outside(monkeypatch) -> None:  # type: ignore
         inside = GSCArbiter()(hi, ri).command
     outside = GSCArbiter()(hi, ri).command  # inference tensors used outside the mode
     assert torch.equal(inside, ref) and torch.equal(outside, ref)
+
+
+def test_workspace_hands_out_the_same_memory() -> None:
+    from gsc_torch.buffers import Workspace
+
+    ws = Workspace(torch.float32)
+    a = ws("a", (4, 5))
+    assert a.shape == (4, 5) and a.dtype == torch.float32 and a.is_contiguous()
+    assert ws("a", (4, 5)).data_ptr() == a.data_ptr()  # the same buffer on every call
+    assert ws("a", (3, 2)).data_ptr() == a.data_ptr()  # a smaller shape reuses the storage
+    assert ws("b", (4, 5)).data_ptr() != a.data_ptr()  # names are separate
+    assert ws("a", (4, 5), torch.bool).dtype == torch.bool  # so are dtypes
+    big = ws("a", (10, 10))
+    assert big.numel() == 100 and ws("a", (10, 10)).data_ptr() == big.data_ptr()

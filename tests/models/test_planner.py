@@ -318,3 +318,21 @@ def test_analytic_gradient_matches_finite_differences(people: bool) -> None:
     fd = (cp - cm) / (2 * eps)
     an = (g * v).sum((0, 2))
     assert float((fd - an).abs().max()) <= 1e-5 * float(an.abs().max())
+
+
+@pytest.mark.parametrize("people", [True, False])
+def test_a_reused_workspace_gives_the_values_of_fresh_tensors(people: bool) -> None:
+    from gsc_torch.buffers import Workspace
+
+    start, goal, obs, radii, crowd = _mixed_batch()
+    planner = HomotopyPlanner(clearance=0.4)
+    o, r, c, cr = planner._validate(start, goal, obs, radii, crowd if people else None, None)
+    pb = planner._problem(start, goal, o, r, c, cr)
+    z = planner._initial(pb, None).permute(3, 0, 2, 1).contiguous()
+    ws = Workspace(z.dtype, z.device)
+    for grad in (True, False):
+        planner._evaluate(z + 0.3, pb, grad=grad, ws=ws)  # the buffers hold another path's values
+        reused = planner._evaluate(z, pb, grad=grad, ws=ws)
+        fresh = planner._evaluate(z, pb, grad=grad)
+        for a, b in zip(reused, fresh):
+            assert (a is None and b is None) or torch.equal(a, b)
