@@ -133,8 +133,9 @@ def cols_active_set_(
     repeat: int,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """The active-set branch of :func:`gsc_torch.modes._cols_search` on reused buffers: the
-    points reached ``(C x N)``, the log density there and the iterations of each ``(N)``. ``gather(idx)`` gives the
-    parameters of the points ``idx`` (as the caller's); ``x1, x2`` are not modified."""
+    points reached ``(C x N)``, the log density there and the iterations of each ``(N)``.
+    ``gather(idx)`` gives the parameters of the points ``idx`` (as the caller's); ``x1, x2`` are
+    not modified."""
     C, N = x1.shape
     dev = x1.device
     b = _Buffers(x1.dtype, dev)
