@@ -18,6 +18,7 @@ Everything is NumPy, seeded, and independent of the order of the episodes given.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any, Sequence
@@ -65,6 +66,33 @@ def _cluster_index(clusters: Sequence[Any]) -> tuple[np.ndarray, int]:
     return inv.astype(np.int64), len(uniq)
 
 
+# Replicate counts up to this size are kept (a summary bootstraps many metrics over the same
+# clusters: the headline run's 127 intervals draw 12 distinct count matrices).
+_COUNTS_CACHE_BYTES = 64 * 2**20
+
+
+def _draw_counts(G: int, num_samples: int, seed: int) -> np.ndarray:
+    """``(num_samples x G)`` float64: how often each cluster is drawn in each replicate."""
+    rng = np.random.default_rng(seed)
+    return rng.multinomial(G, np.full(G, 1.0 / G), size=num_samples).astype(np.float64)
+
+
+@functools.lru_cache(maxsize=8)
+def _cached_counts(G: int, num_samples: int, seed: int) -> np.ndarray:
+    counts = _draw_counts(G, num_samples, seed)
+    counts.flags.writeable = False  # shared by every call with these arguments
+    return counts
+
+
+def _replicate_counts(G: int, num_samples: int, seed: int) -> np.ndarray:
+    """:func:`_draw_counts`, cached for the sizes below ``_COUNTS_CACHE_BYTES`` (the same draws: they
+    depend on ``G``, ``num_samples`` and ``seed`` only; the multinomial draw is most of a bootstrap's
+    time, ~0.3 s for 1,000 clusters)."""
+    if G * num_samples * 8 > _COUNTS_CACHE_BYTES:
+        return _draw_counts(G, num_samples, seed)
+    return _cached_counts(G, num_samples, seed)
+
+
 def cluster_bootstrap(
     values: Sequence[float] | np.ndarray,
     clusters: Sequence[Any] | None = None,
@@ -104,8 +132,7 @@ def cluster_bootstrap(
         idx, G = _cluster_index(clusters)
     sums = np.bincount(idx, weights=x, minlength=G)
     sizes = np.bincount(idx, minlength=G).astype(np.float64)
-    rng = np.random.default_rng(seed)
-    counts = rng.multinomial(G, np.full(G, 1.0 / G), size=num_samples).astype(np.float64)  # S x G
+    counts = _replicate_counts(G, num_samples, seed)  # S x G
     reps = (counts @ sums) / (counts @ sizes)
     alpha = 1.0 - confidence
     lo, hi = np.quantile(reps, [alpha / 2, 1 - alpha / 2])

@@ -93,3 +93,21 @@ def test_paired_difference_counts_discordant_pairs_and_drops_nan_pairs():
     assert d.p_value == pytest.approx(mcnemar_exact(2, 1))
     real = paired_difference([0.5, 1.5], [0.0, 0.5])
     assert real.p_value is None and real.diff == pytest.approx(0.75)
+
+
+def test_cluster_bootstrap_cached_draws_equal_fresh_ones(monkeypatch):
+    from gsc_torch.evaluation import stats
+
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=300)
+    clusters = [f"p{i % 70}" for i in range(300)]
+    stats._cached_counts.cache_clear()
+    first = stats.cluster_bootstrap(x, clusters, seed=5)
+    again = stats.cluster_bootstrap(x + 1.0, clusters, seed=5)  # the same draws, other values
+    assert stats._cached_counts.cache_info().hits >= 1
+    monkeypatch.setattr(stats, "_COUNTS_CACHE_BYTES", 0)  # nothing cached: a fresh draw every call
+    assert stats.cluster_bootstrap(x, clusters, seed=5) == first
+    assert stats.cluster_bootstrap(x + 1.0, clusters, seed=5) == again
+    assert stats.cluster_bootstrap(x, clusters, seed=6) != first
+    with pytest.raises(ValueError):  # the cached matrix is read-only
+        stats._cached_counts(70, 2000, 5)[0, 0] = 1.0
