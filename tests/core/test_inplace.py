@@ -12,10 +12,18 @@ from gsc_torch.testing import random_mixture
 
 
 def _both(fn, monkeypatch):  # type: ignore[no-untyped-def]
+    """``fn()`` on the functional iteration, then on the buffers (each path checked to be taken)."""
+    from gsc_torch import _inplace
+
+    calls: list[int] = []
+    real = _inplace.cols_active_set_
+    monkeypatch.setattr(modes, "cols_active_set_", lambda *a, **k: calls.append(1) or real(*a, **k))
     out = {}
     for flag in (False, True):
         monkeypatch.setattr(modes, "_REUSE_BUFFERS", flag)
+        calls.clear()
         out[flag] = fn()
+        assert bool(calls) == flag, f"the buffered path {'was not' if flag else 'was'} taken"
     return out[False], out[True]
 
 
