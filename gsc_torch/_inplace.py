@@ -19,7 +19,7 @@ from typing import Callable, NamedTuple
 
 import torch
 
-from .buffers import Workspace as _Buffers
+from .buffers import Workspace
 from .linalg import LOG_2PI, exp_shifted_
 
 
@@ -31,7 +31,7 @@ class _Step(NamedTuple):
     m2: torch.Tensor
 
 
-def _terms_(x1: torch.Tensor, x2: torch.Tensor, p, b: _Buffers) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:  # type: ignore[no-untyped-def]
+def _terms_(x1: torch.Tensor, x2: torch.Tensor, p, b: Workspace) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:  # type: ignore[no-untyped-def]
     """:func:`gsc_torch.modes._cols_terms` into the buffers ``lp, q1, q2`` (``d1, d2, t`` scratch)."""
     ks = (p.m1.shape[0], *x1.shape)  # k C ...
     d1 = torch.sub(p.m1, x1, out=b("d1", ks))
@@ -45,12 +45,12 @@ def _terms_(x1: torch.Tensor, x2: torch.Tensor, p, b: _Buffers) -> tuple[torch.T
     return lp, q1, q2
 
 
-def _weighted_sum(w: torch.Tensor, v: torch.Tensor, out: torch.Tensor, b: _Buffers, ks: tuple[int, ...]) -> torch.Tensor:
+def _weighted_sum(w: torch.Tensor, v: torch.Tensor, out: torch.Tensor, b: Workspace, ks: tuple[int, ...]) -> torch.Tensor:
     """``(w * v).sum(0)`` into ``out``; ``w * v`` has the shape ``ks`` (scratch ``t``)."""
     return torch.sum(torch.mul(w, v, out=b("t", ks)), 0, out=out)
 
 
-def _step_(x1: torch.Tensor, x2: torch.Tensor, p, beta: torch.Tensor, b: _Buffers) -> _Step:  # type: ignore[no-untyped-def]
+def _step_(x1: torch.Tensor, x2: torch.Tensor, p, beta: torch.Tensor, b: Workspace) -> _Step:  # type: ignore[no-untyped-def]
     """:func:`gsc_torch.modes._cols_step` (the mean-shift increment, taken as it is)."""
     lp, q1, q2 = _terms_(x1, x2, p, b)
     xs = tuple(x1.shape)
@@ -65,7 +65,7 @@ def _step_(x1: torch.Tensor, x2: torch.Tensor, p, beta: torch.Tensor, b: _Buffer
     return _Step(s1, s2, beta, s1, s2)
 
 
-def _newton_step_(x1: torch.Tensor, x2: torch.Tensor, p, beta: torch.Tensor, b: _Buffers) -> _Step:  # type: ignore[no-untyped-def]
+def _newton_step_(x1: torch.Tensor, x2: torch.Tensor, p, beta: torch.Tensor, b: Workspace) -> _Step:  # type: ignore[no-untyped-def]
     """:func:`gsc_torch.modes._cols_newton_step` (one block); ``beta`` is updated in place."""
     lp, q1, q2 = _terms_(x1, x2, p, b)
     xs, ns = tuple(x1.shape), tuple(lp.shape[1:])
@@ -103,7 +103,7 @@ def _newton_step_(x1: torch.Tensor, x2: torch.Tensor, p, beta: torch.Tensor, b: 
     return _Step(torch.where(climbs, c1, s1, out=c1), torch.where(climbs, c2, s2, out=c2), beta, s1, s2)
 
 
-def _log_prob_(x1: torch.Tensor, x2: torch.Tensor, p, b: _Buffers) -> torch.Tensor:  # type: ignore[no-untyped-def]
+def _log_prob_(x1: torch.Tensor, x2: torch.Tensor, p, b: Workspace) -> torch.Tensor:  # type: ignore[no-untyped-def]
     """:func:`gsc_torch.modes._cols_log_prob`."""
     lp, _, _ = _terms_(x1, x2, p, b)
     m = torch.amax(lp, 0, out=b("m", tuple(lp.shape[1:])))
@@ -111,7 +111,7 @@ def _log_prob_(x1: torch.Tensor, x2: torch.Tensor, p, b: _Buffers) -> torch.Tens
     return torch.sum(e, 0, out=torch.empty_like(m)).log_().add_(m).sub_(x1.shape[0] * LOG_2PI)
 
 
-def _moving_(n1: torch.Tensor, n2: torch.Tensor, m1: torch.Tensor, m2: torch.Tensor, tol: float, b: _Buffers) -> torch.Tensor:
+def _moving_(n1: torch.Tensor, n2: torch.Tensor, m1: torch.Tensor, m2: torch.Tensor, tol: float, b: Workspace) -> torch.Tensor:
     """:func:`gsc_torch.modes._cols_moving`."""
     cs, ns = tuple(n1.shape), tuple(n1.shape[1:])
     u, v = b("abs1", cs), b("abs2", cs)
@@ -138,8 +138,9 @@ def cols_active_set_(
     not modified."""
     C, N = x1.shape
     dev = x1.device
-    b = _Buffers(x1.dtype, dev)
+    b = Workspace(x1.dtype, dev)
     Q = N // repeat
+    grid = lambda t: t.view(*t.shape[:-1], repeat, Q)  # noqa: E731  (C x N -> C x repeat x Q)
     shared = type(p)(p.lw.unsqueeze(1), *(t.unsqueeze(2) for t in p[1:])) if repeat > 1 else p
 
     counts = torch.zeros(N, dtype=torch.int64, device=dev)
@@ -161,10 +162,8 @@ def cols_active_set_(
         late = it > newton_after
         newton = late and C == 1
         n = w1.shape[1]
-        grid = whole and repeat > 1
-        if grid:  # points (C x repeat x Q), the parameters broadcast over the repeats
-            g = lambda t: t.view(*t.shape[:-1], repeat, Q)  # noqa: E731
-            args = (g(w1), g(w2), shared, g(beta))
+        if whole and repeat > 1:  # points (C x repeat x Q), the parameters broadcast over the repeats
+            args = (grid(w1), grid(w2), shared, grid(beta))
         else:
             args = (w1, w2, pw, beta)
         st = (_newton_step_ if newton else _step_)(*args, b)
@@ -200,8 +199,7 @@ def cols_active_set_(
         out1.index_copy_(-1, work, w1)
         out2.index_copy_(-1, work, w2)
     if repeat > 1:
-        g = lambda t: t.view(*t.shape[:-1], repeat, Q)  # noqa: E731
-        log_prob = _log_prob_(g(out1), g(out2), shared, b).reshape(N)
+        log_prob = _log_prob_(grid(out1), grid(out2), shared, b).reshape(N)
     else:
         log_prob = _log_prob_(out1, out2, p, b)
     return out1, out2, log_prob, counts

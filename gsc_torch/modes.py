@@ -24,9 +24,10 @@ fixed points, reached in fewer iterations (no point of the benchmark problems re
 Tracing. Eagerly, only points that still move are updated (an active set) and the loop ends when
 none moves; without autograd the 2 x 2 search writes its intermediates into buffers reused across
 iterations (:mod:`gsc_torch._inplace`: the same values, fewer page faults). Under
-``torch.compile`` / ``torch.export`` the same iteration runs as a ``while_loop`` over all points with a convergence mask (a converged point is frozen, exactly as
-the active set drops it; the early and the late iterations are two loops), so the default arbiter compiles with ``fullgraph=True``, exports and
-packages with AOTInductor, giving the eager result.
+``torch.compile`` / ``torch.export`` the same iteration runs as a ``while_loop`` over all points
+with a convergence mask (a converged point is frozen, exactly as the active set drops it; the early
+and the late iterations are two loops), so the default arbiter compiles with ``fullgraph=True``,
+exports and packages with AOTInductor, giving the eager result.
 """
 
 from __future__ import annotations

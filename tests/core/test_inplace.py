@@ -71,13 +71,24 @@ def test_default_arbiter_equals_the_functional_iteration(dtype, blocks, monkeypa
     _equal(a, b, f"GSCArbiter() {dtype} blocks={blocks}")
 
 
-def test_the_callers_starts_are_not_modified(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+@pytest.mark.parametrize("searched", [None, 0.6])
+def test_the_callers_points_are_not_modified(searched, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    # the search itself (find_modes would hand it a translated copy): the points it is given stay as
+    # they are, whether every point is searched or only some (``run``)
     monkeypatch.setattr(modes, "_REUSE_BUFFERS", True)
-    m = random_mixture((500,), K=4, D=2, dtype=torch.float32)
-    starts = m.loc.clone()
-    keep = starts.clone()
-    find_modes(m, starts)
-    assert torch.equal(starts, keep)
+    torch.manual_seed(11)
+    m = random_mixture((500,), K=4, D=2, dtype=torch.float32, spread=1.2)
+    c = m.block_covariance.flatten(-2)  # 500 4 1 4
+    cols = lambda t: t.permute(1, 2, 0).contiguous()  # noqa: E731  (K C P)
+    p = modes._cols_params(
+        m.log_weights.t().contiguous(), cols(m.loc[..., 0:1]), cols(m.loc[..., 1:2]), cols(c[..., 0]), cols(c[..., 1]), cols(c[..., 3])
+    )
+    x1, x2 = (m.loc[..., i].t().reshape(1, -1).contiguous() + 0.2 for i in (0, 1))  # 4 starts per problem
+    keep1, keep2 = x1.clone(), x2.clone()
+    run = None if searched is None else torch.rand(x1.shape[1]) < searched
+    out1, _, _, counts = modes._cols_search(x1, x2, p, max_iter=100, tol=1e-5, run=run, repeat=4)
+    assert int(counts.max()) > 1 and not torch.equal(out1, keep1)  # the search moved its points
+    assert torch.equal(x1, keep1) and torch.equal(x2, keep2)
 
 
 def test_gradients_take_the_functional_iteration(monkeypatch) -> None:  # type: ignore[no-untyped-def]
