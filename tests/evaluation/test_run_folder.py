@@ -172,10 +172,12 @@ def test_shards_balance_across_processes(tmp_path):
 
 
 def test_sigkill_mid_run_loses_at_most_one_chunk_and_resumes_exactly(tmp_path):
+    # enough chunks that the kill lands mid-run: a fork chunk takes milliseconds, so with few chunks
+    # the whole run could finish between two polls of the loop below
     ref = tmp_path / "ref"
-    assert main(["--config", _cfg(tmp_path, ref, seeds=24, chunk=2, name="ref.yaml")]) == 0
+    assert main(["--config", _cfg(tmp_path, ref, seeds=80, chunk=2, name="ref.yaml")]) == 0
     run = tmp_path / "run"
-    cfg = _cfg(tmp_path, run, seeds=24, chunk=2, name="run.yaml")
+    cfg = _cfg(tmp_path, run, seeds=80, chunk=2, name="run.yaml")
     p = subprocess.Popen(
         [sys.executable, "-m", "gsc_torch.evaluation.cli", "--config", cfg],
         cwd=str(tmp_path),
@@ -184,7 +186,7 @@ def test_sigkill_mid_run_loses_at_most_one_chunk_and_resumes_exactly(tmp_path):
     )
     deadline = time.time() + 120
     while time.time() < deadline and len(list((run / "records").glob("*.jsonl"))) < 3:
-        time.sleep(0.05)
+        time.sleep(0.005)
     p.send_signal(signal.SIGKILL)
     p.wait()
     kept = len(list((run / "records").glob("*.jsonl")))
