@@ -28,7 +28,7 @@ model:
     init_args:
       num_modes: 5
       q: 0.03           # initial value; fitted (maximum likelihood of the futures) in setup
-      r_levels: [1.0e-06, 1.0e-04, 1.0e-03, 4.0e-03, 1.6e-02]
+      r_levels: [1.0e-06, 1.0e-04, 1.0e-03, 4.0e-03, 1.6e-02, 6.4e-02, 2.56e-01]   # m², measurement-noise sd 1 mm to 51 cm
       pos_var: 100.0
       vel_var: 4.0
       max_modes: 5

@@ -369,6 +369,32 @@ def test_predict_rejects_inf_and_integer_obs():
         model.predict(obs.long())
 
 
+def _base_coverage(model: HumanIntentModel, r_true: float, n: int = 3000) -> list[float]:
+    """Coverage of the base GP's per-step 39 / 86 % regions of noisy futures drawn from the model's own
+    kernel (intensity 0.05, initial-state variances 1) with measurement noise ``r_true`` (m²)."""
+    To, T = 8, 12
+    t = torch.cat([model.obs_times(To), model.future_times(T)])
+    K = integrated_wiener_covariance(t, t, 0.05, 1.0, 1.0, t[0]) + r_true * torch.eye(To + T, dtype=torch.float64)
+    z = torch.randn(n, 2, To + T, 1, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
+    x = (torch.linalg.cholesky(K) @ z).squeeze(-1).transpose(1, 2)  # n x (To + T) x 2
+    with torch.no_grad():
+        b = model.base(x[:, :To], T)
+    d2 = ((x[:, To:] - b.mean) ** 2 / b.cov.diagonal(dim1=-2, dim2=-1).transpose(1, 2)).sum(-1)
+    return [float((d2 <= -2 * math.log(1 - p)).double().mean()) for p in (0.3935, 0.8647)]
+
+
+@pytest.mark.parametrize("r_true", [1e-4, 4e-3, 0.09])
+def test_the_default_noise_grid_is_calibrated_from_annotation_noise_to_a_tracker_s(r_true: float) -> None:
+    """Tracks from the model's own kernel with measurement-noise sd 1 cm, 6 cm and 30 cm: the base GP's
+    regions hold their nominal share (the level posterior finds the noise); a grid ending at 1.6e-2 m²
+    (sd 12.6 cm, the grid before 0.3.0) holds far too little of the 30 cm tracks (positive control)."""
+    cov39, cov86 = _base_coverage(HumanIntentModel(q=0.05), r_true)
+    assert abs(cov39 - 0.3935) < 0.03 and abs(cov86 - 0.8647) < 0.03, (cov39, cov86)
+    if r_true > 0.05:
+        old39, old86 = _base_coverage(HumanIntentModel(q=0.05, r_levels=(1e-6, 1e-4, 1e-3, 4e-3, 1.6e-2)), r_true)
+        assert old39 < 0.3 and old86 < 0.7, (old39, old86)
+
+
 def test_the_base_covariance_is_the_state_uncertainty_plus_q_times_the_future_wiener_kernel() -> None:
     """The base GP is Markov: its future covariance is the propagated uncertainty of the current state
     (the Kalman floor, PSD) plus exactly ``q W``, ``W`` the integrated-Wiener kernel from the last slot."""

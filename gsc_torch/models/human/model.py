@@ -11,7 +11,8 @@ at the first slot) and annotation noise ``r``: with one ``(q, r)`` this is exact
 filter. Recordings differ by orders of magnitude in ``r`` (fitted on each ETH/UCY scene alone it
 ranges from ~1e-6 m² on the spline-interpolated UCY tracks to ~2e-3 m² on ETH), so a filter fitted
 on the training scenes is wrong on a new recording. Here ``r`` is unknown per track: a log-spaced
-grid ``r_levels`` with a uniform prior, whose posterior is the exact GP evidence of the observed
+grid ``r_levels`` (default sd 1 mm to 51 cm: interpolated annotation to a people tracker's) with a
+uniform prior, whose posterior is the exact GP evidence of the observed
 prefix, ``p(j | z) ∝ N(z | p_ref, K + r_j I)``; ``q`` is one fitted value
 (:func:`~gsc_torch.models.human.fitting.fit_base_noise`: maximum likelihood of the futures given
 the prefixes under that level mixture). The base prediction is the level-averaged posterior,
@@ -186,7 +187,9 @@ class HumanIntentModel(nn.Module):
         num_modes: intention modes ``K`` (mode 0 starts at the median offset).
         q: initial white-acceleration intensity of the base GP (m²/s³), fitted by
             :func:`~gsc_torch.models.human.fitting.fit_base_noise`.
-        r_levels: the grid of annotation-noise variances (m²), uniform prior.
+        r_levels: the grid of measurement-noise variances (m²), uniform prior; it should span the
+            noise of the recordings the model will see (a level far below a track's noise
+            makes the prediction overconfident, ``benchmarks/noise_robustness.py``).
         pos_var, vel_var: initial-state prior variances at the first slot (m², (m/s)²).
         max_modes: at most this many components are returned (modes + goals).
         prune_threshold: components with weight below it are pruned (``-inf`` logits).
@@ -219,7 +222,7 @@ class HumanIntentModel(nn.Module):
         dt: float = 0.4,
         num_modes: int = 5,
         q: float = 0.03,
-        r_levels: Sequence[float] = (1e-6, 1e-4, 1e-3, 4e-3, 1.6e-2),
+        r_levels: Sequence[float] = (1e-6, 1e-4, 1e-3, 4e-3, 1.6e-2, 6.4e-2, 2.56e-1),
         pos_var: float = 100.0,
         vel_var: float = 4.0,
         max_modes: int = 5,

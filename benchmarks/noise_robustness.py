@@ -1,0 +1,115 @@
+"""The human beliefs under measurement noise that the training recordings do not have.
+
+A user's people tracker (lidar clusters, camera boxes) reports positions with errors of
+centimetres to decimetres; the ETH/UCY annotations carry about 1 mm (the interpolated UCY tracks)
+to a few cm (ETH). For each held-out ETH/UCY scene (eth = ``eth/obsmat.txt``) this loads the
+shipped leave-one-scene-out checkpoint (no training), fits the Kalman filter's 2 noise parameters
+on the training windows (as ``bench_intent.py`` does), adds independent ``N(0, sigma²)`` noise to
+every coordinate of every held-out window, prefix and future alike (the future a tracker would
+report; ``--clean-future`` scores against the recorded future instead), and prints, per scene and
+noise level, the scores of ``bench_intent.py``: ADE / FDE of the most likely mode, best of K <= 5,
+NLL of the future per step, and the coverage of the 39.3 / 86.5 % regions per step (most likely
+component and mixture), for the model, the Kalman filter and constant velocity. The noise is
+seeded (``--seed``), the same draw for every belief.
+
+``--max-level R`` adds the ablation of the model's noise grid: the same checkpoint with its noise
+levels above ``R`` m² removed (everything else as fitted with the full grid), e.g. ``0.016`` for the
+grid before 0.3.0 (annotation-noise sd up to 12.6 cm).
+
+Usage::
+
+    GSC_DATA_ROOT=/path/to/data python benchmarks/noise_robustness.py
+    python benchmarks/noise_robustness.py --scenes zara1 eth --sigmas 0 0.2 --max-level 0.016
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import torch
+from _diagnosis import prepare, scene_parser
+
+
+def truncated_levels(model, max_level: float):
+    """A copy of ``model`` without its noise levels above ``max_level`` (m²); every fitted value kept."""
+    from gsc_torch.models import HumanIntentModel
+
+    keep = model.level_r <= max_level
+    if not bool(keep.any()):
+        raise SystemExit(f"--max-level {max_level} removes every noise level of the model ({model.r_levels})")
+    levels = model.level_r[keep]
+    copy = HumanIntentModel(**{**model.config(), "r_levels": levels.tolist()})
+    state = model.state_dict()
+    state["level_r"] = levels.clone()
+    copy.load_state_dict(state)
+    return copy.eval()
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = scene_parser(__doc__)
+    p.add_argument("--sigmas", nargs="+", type=float, default=[0.0, 0.05, 0.1, 0.2, 0.3], help="noise sd per coordinate (m)")
+    p.add_argument("--max-level", type=float, default=None, help="also the model without its noise levels above this (m²)")
+    p.add_argument("--clean-future", action="store_true", help="score against the recorded future (noise on the prefix only)")
+    p.add_argument("--seed", type=int, default=1)
+    args = p.parse_args(argv)
+    root = prepare(args)
+    if root is None:
+        return 2
+    from bench_intent import _quiet, constant_velocity_scores, evaluate
+
+    from gsc_torch.evaluation.calibration import summarise_scores
+    from gsc_torch.models import HumanIntentModel, KalmanFilterCV
+    from gsc_torch.training import TrajectoryDataModule
+
+    _quiet()
+    t_start = time.perf_counter()
+    rows: dict[tuple[float, str], list[dict[str, float]]] = {}
+    names = ["model"] + (["model, levels <= max"] if args.max_level is not None else []) + ["Kalman filter", "const. velocity"]
+    cols = (("ade", "ADE", 7), ("fde", "FDE", 7), ("min_ade", "minADE", 8), ("min_fde", "minFDE", 8), ("nll", "NLL/st", 8))
+    cov = (("ml_cov39", "ML39", 6), ("ml_cov86", "ML86", 6), ("mix_cov39", "mix39", 7), ("mix_cov86", "mix86", 7))
+    head = f"{'scene':<7}{'sigma':>6}  {'belief':<22}" + "".join(f"{h:>{w}}" for _, h, w in cols + cov)
+
+    def line(scene: str, sigma: float, name: str, s: dict[str, float]) -> str:
+        nums = "".join(f"{s[k]:>{w}.3f}" if k in s else f"{'–':>{w}}" for k, _, w in cols)
+        return f"{scene:<7}{sigma:>6.2f}  {name:<22}" + nums + "".join(f"{100 * s[k]:>{w}.1f}" if k in s else f"{'–':>{w}}" for k, _, w in cov)
+
+    out: list[str] = []
+    for scene in args.scenes:
+        dm = TrajectoryDataModule(test_scene=scene, data_root=str(root))
+        dm.setup("fit")
+        model = HumanIntentModel.from_checkpoint(args.checkpoint.format(scene=scene)).eval()
+        beliefs = {"model": model}
+        if args.max_level is not None:
+            beliefs["model, levels <= max"] = truncated_levels(model, args.max_level)
+        kf = KalmanFilterCV(dt=dm.dt)
+        kf.fit(dm.train.obs, dm.train.fut)
+        beliefs["Kalman filter"] = kf
+        for sigma in args.sigmas:
+            g = torch.Generator().manual_seed(args.seed)
+            obs = dm.test.obs + sigma * torch.randn(dm.test.obs.shape, generator=g, dtype=dm.test.obs.dtype)
+            fut = dm.test.fut if args.clean_future else dm.test.fut + sigma * torch.randn(dm.test.fut.shape, generator=g, dtype=dm.test.fut.dtype)
+            for name in names:
+                scores = constant_velocity_scores(obs, fut) if name == "const. velocity" else evaluate(beliefs[name], obs, fut)
+                s = summarise_scores(scores)
+                rows.setdefault((sigma, name), []).append(s)
+                out.append(line(scene, sigma, name, s))
+        print(f"... {scene}: {len(dm.test)} held-out windows", file=sys.stderr, flush=True)
+
+    future = "the recorded future" if args.clean_future else "the noisy future (what the tracker reports)"
+    print(f"\nHuman beliefs under added measurement noise N(0, sigma²) per coordinate (m), prefix and future; scored against {future}")
+    print("leave one scene out (eth = eth/obsmat.txt), obs 8 -> 12 at 0.4 s; shipped checkpoints; coverage in % (nominal 39.3 / 86.5)")
+    print(head)
+    print("-" * len(head))
+    print("\n".join(out))
+    if len(args.scenes) > 1:
+        print("-" * len(head))
+        for (sigma, name), ss in sorted(rows.items(), key=lambda kv: (kv[0][0], names.index(kv[0][1]))):
+            keys = set.intersection(*(set(s) for s in ss))
+            print(line("avg", sigma, name, {k: sum(s[k] for s in ss) / len(ss) for k in keys}))
+    print(f"\n{time.perf_counter() - t_start:.0f} s, torch {torch.__version__}, {torch.get_num_threads()} thread(s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
