@@ -72,7 +72,9 @@ def main(argv: list[str] | None = None) -> int:
 
     def line(scene: str, sigma: float, name: str, s: dict[str, float]) -> str:
         nums = "".join(f"{s[k]:>{w}.3f}" if k in s else f"{'–':>{w}}" for k, _, w in cols)
-        return f"{scene:<7}{sigma:>6.2f}  {name:<22}" + nums + "".join(f"{100 * s[k]:>{w}.1f}" if k in s else f"{'–':>{w}}" for k, _, w in cov)
+        return (
+            f"{scene:<7}{sigma:>6.2f}  {name:<22}" + nums + "".join(f"{100 * s[k]:>{w}.1f}" if k in s else f"{'–':>{w}}" for k, _, w in cov)
+        )
 
     out: list[str] = []
     for scene in args.scenes:
@@ -88,7 +90,11 @@ def main(argv: list[str] | None = None) -> int:
         for sigma in args.sigmas:
             g = torch.Generator().manual_seed(args.seed)
             obs = dm.test.obs + sigma * torch.randn(dm.test.obs.shape, generator=g, dtype=dm.test.obs.dtype)
-            fut = dm.test.fut if args.clean_future else dm.test.fut + sigma * torch.randn(dm.test.fut.shape, generator=g, dtype=dm.test.fut.dtype)
+            fut = (
+                dm.test.fut
+                if args.clean_future
+                else dm.test.fut + sigma * torch.randn(dm.test.fut.shape, generator=g, dtype=dm.test.fut.dtype)
+            )
             for name in names:
                 scores = constant_velocity_scores(obs, fut) if name == "const. velocity" else evaluate(beliefs[name], obs, fut)
                 s = summarise_scores(scores)
