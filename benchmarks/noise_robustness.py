@@ -10,7 +10,9 @@ report; ``--clean-future`` scores against the recorded future instead), and prin
 noise level, the scores of ``bench_intent.py``: ADE / FDE of the most likely mode, best of K <= 5,
 NLL of the future per step, and the coverage of the 39.3 / 86.5 % regions per step (most likely
 component and mixture), for the model, the Kalman filter and constant velocity. The noise is
-seeded (``--seed``), the same draw for every belief.
+seeded (``--seed``), the same draw for every belief. ``--corr RHO`` makes it correlated in time, as
+a tracker's smoothed output is: per coordinate an AR(1) sequence over the window's 20 steps with
+step correlation ``RHO`` and the same stationary sd ``sigma``.
 
 ``--max-level R`` adds the ablation of the model's noise grid: the same checkpoint with its noise
 levels above ``R`` m² removed (everything else as fitted with the full grid), e.g. ``0.016`` for the
@@ -46,11 +48,28 @@ def truncated_levels(model, max_level: float):
     return copy.eval()
 
 
+def ar1_noise(obs_shape: torch.Size, fut_shape: torch.Size, dtype: torch.dtype, corr: float, seed: int) -> torch.Tensor:
+    """``(n x (T_obs + T) x 2)`` unit-variance noise for the prefix and the future: white (``corr = 0``;
+    the prefix's draw first, then the future's) or AR(1) in time with step correlation ``corr``."""
+    if not -1.0 < corr < 1.0:
+        raise SystemExit(f"--corr must be in (-1, 1), got {corr}")
+    g = torch.Generator().manual_seed(seed)
+    e = torch.cat([torch.randn(obs_shape, generator=g, dtype=dtype), torch.randn(fut_shape, generator=g, dtype=dtype)], 1)
+    if corr == 0.0:
+        return e
+    out = torch.empty_like(e)
+    out[:, 0] = e[:, 0]
+    for t in range(1, e.shape[1]):
+        out[:, t] = corr * out[:, t - 1] + (1.0 - corr * corr) ** 0.5 * e[:, t]
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = scene_parser(__doc__)
     p.add_argument("--sigmas", nargs="+", type=float, default=[0.0, 0.05, 0.1, 0.2, 0.3], help="noise sd per coordinate (m)")
     p.add_argument("--max-level", type=float, default=None, help="also the model without its noise levels above this (m²)")
     p.add_argument("--clean-future", action="store_true", help="score against the recorded future (noise on the prefix only)")
+    p.add_argument("--corr", type=float, default=0.0, help="step-to-step correlation of the noise (AR(1), 0 = white)")
     p.add_argument("--seed", type=int, default=1)
     args = p.parse_args(argv)
     root = prepare(args)
@@ -88,13 +107,9 @@ def main(argv: list[str] | None = None) -> int:
         kf.fit(dm.train.obs, dm.train.fut)
         beliefs["Kalman filter"] = kf
         for sigma in args.sigmas:
-            g = torch.Generator().manual_seed(args.seed)
-            obs = dm.test.obs + sigma * torch.randn(dm.test.obs.shape, generator=g, dtype=dm.test.obs.dtype)
-            fut = (
-                dm.test.fut
-                if args.clean_future
-                else dm.test.fut + sigma * torch.randn(dm.test.fut.shape, generator=g, dtype=dm.test.fut.dtype)
-            )
+            noise = sigma * ar1_noise(dm.test.obs.shape, dm.test.fut.shape, dm.test.obs.dtype, args.corr, args.seed)
+            obs = dm.test.obs + noise[:, : dm.test.obs.shape[1]]
+            fut = dm.test.fut if args.clean_future else dm.test.fut + noise[:, dm.test.obs.shape[1] :]
             for name in names:
                 scores = constant_velocity_scores(obs, fut) if name == "const. velocity" else evaluate(beliefs[name], obs, fut)
                 s = summarise_scores(scores)
@@ -103,7 +118,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"... {scene}: {len(dm.test)} held-out windows", file=sys.stderr, flush=True)
 
     future = "the recorded future" if args.clean_future else "the noisy future (what the tracker reports)"
-    print(f"\nHuman beliefs under added measurement noise N(0, sigma²) per coordinate (m), prefix and future; scored against {future}")
+    kind = "white" if args.corr == 0.0 else f"AR(1) in time, step correlation {args.corr:g}"
+    print(
+        f"\nHuman beliefs under added measurement noise N(0, sigma²) per coordinate (m; {kind}), prefix and future; scored against {future}"
+    )
     print("leave one scene out (eth = eth/obsmat.txt), obs 8 -> 12 at 0.4 s; shipped checkpoints; coverage in % (nominal 39.3 / 86.5)")
     print(head)
     print("-" * len(head))
