@@ -12,7 +12,10 @@ NLL of the future per step, and the coverage of the 39.3 / 86.5 % regions per st
 component and mixture), for the model, the Kalman filter and constant velocity. The noise is
 seeded (``--seed``), the same draw for every belief. ``--corr RHO`` makes it correlated in time, as
 a tracker's smoothed output is: per coordinate an AR(1) sequence over the window's 20 steps with
-step correlation ``RHO`` and the same stationary sd ``sigma``.
+step correlation ``RHO`` and the same stationary sd ``sigma``. A tracker also loses people and
+confuses them: ``--drop P`` removes each prefix measurement but the last two with probability ``P``
+(NaN rows, which every belief here accepts), ``--outliers P`` displaces each prefix measurement
+with probability ``P`` by ``N(0, s²)`` per coordinate (``--outlier-sd s``, default 1 m).
 
 ``--max-level R`` adds the ablation of the model's noise grid: the same checkpoint with its noise
 levels above ``R`` m² removed (everything else as fitted with the full grid), e.g. ``0.016`` for the
@@ -64,14 +67,34 @@ def ar1_noise(obs_shape: torch.Size, fut_shape: torch.Size, dtype: torch.dtype, 
     return out
 
 
+def corrupt_prefix(obs: torch.Tensor, drop: float, outliers: float, outlier_sd: float, seed: int) -> torch.Tensor:
+    """``obs`` with outliers (probability ``outliers``, displacement ``N(0, outlier_sd²)`` per coordinate)
+    and missing rows (probability ``drop``, never the last two); seeded apart from the noise."""
+    if not drop and not outliers:
+        return obs
+    g = torch.Generator().manual_seed(seed + 1)
+    u_out = torch.rand(obs.shape[:2], generator=g, dtype=torch.float64)
+    jump = outlier_sd * torch.randn(obs.shape, generator=g, dtype=obs.dtype)
+    u_drop = torch.rand(obs.shape[:2], generator=g, dtype=torch.float64)
+    out = torch.where((u_out < outliers)[..., None], obs + jump, obs)
+    missing = u_drop < drop
+    missing[:, -2:] = False
+    return out.masked_fill(missing[..., None], float("nan"))
+
+
 def main(argv: list[str] | None = None) -> int:
     p = scene_parser(__doc__)
     p.add_argument("--sigmas", nargs="+", type=float, default=[0.0, 0.05, 0.1, 0.2, 0.3], help="noise sd per coordinate (m)")
     p.add_argument("--max-level", type=float, default=None, help="also the model without its noise levels above this (m²)")
     p.add_argument("--clean-future", action="store_true", help="score against the recorded future (noise on the prefix only)")
     p.add_argument("--corr", type=float, default=0.0, help="step-to-step correlation of the noise (AR(1), 0 = white)")
+    p.add_argument("--drop", type=float, default=0.0, help="probability that a prefix measurement (not the last two) is missing")
+    p.add_argument("--outliers", type=float, default=0.0, help="probability that a prefix measurement is displaced (a jump)")
+    p.add_argument("--outlier-sd", type=float, default=1.0, help="sd of an outlier's displacement per coordinate (m)")
     p.add_argument("--seed", type=int, default=1)
     args = p.parse_args(argv)
+    if not (0.0 <= args.drop < 1.0 and 0.0 <= args.outliers <= 1.0 and args.outlier_sd >= 0.0):
+        p.error("--drop must be in [0, 1), --outliers in [0, 1], --outlier-sd >= 0")
     root = prepare(args)
     if root is None:
         return 2
@@ -108,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
         beliefs["Kalman filter"] = kf
         for sigma in args.sigmas:
             noise = sigma * ar1_noise(dm.test.obs.shape, dm.test.fut.shape, dm.test.obs.dtype, args.corr, args.seed)
-            obs = dm.test.obs + noise[:, : dm.test.obs.shape[1]]
+            obs = corrupt_prefix(dm.test.obs + noise[:, : dm.test.obs.shape[1]], args.drop, args.outliers, args.outlier_sd, args.seed)
             fut = dm.test.fut if args.clean_future else dm.test.fut + noise[:, dm.test.obs.shape[1] :]
             for name in names:
                 scores = constant_velocity_scores(obs, fut) if name == "const. velocity" else evaluate(beliefs[name], obs, fut)
@@ -119,6 +142,10 @@ def main(argv: list[str] | None = None) -> int:
 
     future = "the recorded future" if args.clean_future else "the noisy future (what the tracker reports)"
     kind = "white" if args.corr == 0.0 else f"AR(1) in time, step correlation {args.corr:g}"
+    if args.drop:
+        kind += f"; {100 * args.drop:g} % of prefix measurements missing"
+    if args.outliers:
+        kind += f"; {100 * args.outliers:g} % of prefix measurements displaced by N(0, {args.outlier_sd:g}²)"
     print(
         f"\nHuman beliefs under added measurement noise N(0, sigma²) per coordinate (m; {kind}), prefix and future; scored against {future}"
     )
