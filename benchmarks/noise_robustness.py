@@ -37,18 +37,11 @@ from _diagnosis import prepare, scene_parser
 
 
 def truncated_levels(model, max_level: float):
-    """A copy of ``model`` without its noise levels above ``max_level`` (m²); every fitted value kept."""
-    from gsc_torch.models import HumanIntentModel
-
+    """``model`` without its noise levels above ``max_level`` (m²); every fitted value kept."""
     keep = model.level_r <= max_level
     if not bool(keep.any()):
         raise SystemExit(f"--max-level {max_level} removes every noise level of the model ({model.r_levels})")
-    levels = model.level_r[keep]
-    copy = HumanIntentModel(**{**model.config(), "r_levels": levels.tolist()})
-    state = model.state_dict()
-    state["level_r"] = levels.clone()
-    copy.load_state_dict(state)
-    return copy.eval()
+    return model.with_noise_levels(model.level_r[keep]).eval()
 
 
 def ar1_noise(obs_shape: torch.Size, fut_shape: torch.Size, dtype: torch.dtype, corr: float, seed: int) -> torch.Tensor:

@@ -430,3 +430,16 @@ def test_futures_drawn_from_the_models_own_mixture_have_nominal_coverage(fitted:
     wide = GaussianMixture(one.logits, one.loc, block_covariance=4.0 * one.block_covariance)
     s4 = trajectory_scores(wide, one.sample().reshape(B, 2, 12).transpose(1, 2))
     assert coverage(s4["ml_level"], NOMINAL[0]) - NOMINAL[0] > binomial_tolerance(NOMINAL[0], B)
+
+
+def test_with_noise_levels_copies_the_fitted_model_onto_another_grid(fitted: HumanIntentModel) -> None:
+    obs, _ = synthetic_walks(50, generator=torch.Generator().manual_seed(21))
+    same = fitted.with_noise_levels(fitted.r_levels)
+    with torch.no_grad():
+        a, b = fitted.predict(obs), same.predict(obs)
+    assert torch.equal(a.loc, b.loc) and torch.equal(a.logits, b.logits) and torch.equal(a.block_covariance, b.block_covariance)
+    fewer = fitted.with_noise_levels(fitted.r_levels[:2])
+    assert fewer.r_levels == fitted.r_levels[:2] and fewer.level_r.tolist() == fitted.r_levels[:2]
+    assert torch.equal(fewer.offsets, fitted.offsets) and fewer.offsets.data_ptr() != fitted.offsets.data_ptr()
+    with torch.no_grad():
+        assert not torch.equal(fewer.predict(obs).block_covariance, a.block_covariance)  # the grid is used

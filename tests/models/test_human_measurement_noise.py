@@ -21,15 +21,6 @@ pytestmark = pytest.mark.realdata  # skipped without the recordings (tests/conft
 CHECKPOINT = Path(__file__).resolve().parents[2] / "checkpoints" / "human_loo_zara1.pt"
 
 
-def _without_levels_above(model: HumanIntentModel, max_level: float) -> HumanIntentModel:
-    keep = model.level_r <= max_level
-    copy = HumanIntentModel(**{**model.config(), "r_levels": model.level_r[keep].tolist()})
-    state = model.state_dict()
-    state["level_r"] = model.level_r[keep].clone()
-    copy.load_state_dict(state)
-    return copy
-
-
 def test_the_shipped_model_stays_calibrated_under_a_tracker_s_noise() -> None:
     from gsc_torch.training import TrajectoryDataModule
 
@@ -42,7 +33,7 @@ def test_the_shipped_model_stays_calibrated_under_a_tracker_s_noise() -> None:
     model = HumanIntentModel.from_checkpoint(CHECKPOINT)
     assert max(model.r_levels) >= 0.09  # the shipped grid reaches the noise (sd 30 cm = 0.09 m²)
     covered = {}
-    for name, m in (("shipped", model), ("grid to 1.6e-2", _without_levels_above(model, 0.016))):
+    for name, m in (("shipped", model), ("grid to 1.6e-2", model.with_noise_levels(model.level_r[model.level_r <= 0.016]))):
         with torch.no_grad():
             s = trajectory_scores(m.predict(obs, fut.shape[1]), fut, mixture_levels=False)
         covered[name] = (coverage(s["ml_level"], 0.3935), coverage(s["ml_level"], 0.8647))

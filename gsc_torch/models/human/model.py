@@ -311,6 +311,20 @@ class HumanIntentModel(nn.Module):
             cfg["stationary_q"] = self.stationary_q_init
         return cfg
 
+    def with_noise_levels(self, levels: Sequence[float] | torch.Tensor) -> HumanIntentModel:
+        """A copy on another noise grid (``r_levels``), every fitted value and scene goal kept.
+
+        For ablations of the grid (``benchmarks/noise_robustness.py --max-level``): ``q`` and the
+        modes were fitted under this model's grid, so the copy is not the model a fit on
+        ``levels`` would give."""
+        rs = [float(r) for r in levels]
+        copy = type(self)(**{**self.config(), "r_levels": rs})
+        state = self.state_dict()
+        state["level_r"] = torch.tensor(rs, dtype=self.level_r.dtype, device=self.level_r.device)
+        copy.load_state_dict(state)
+        copy.scene_goals = dict(self.scene_goals)
+        return copy.train(self.training)
+
     def hyperparameters(self) -> dict[str, torch.Tensor]:
         """Learned values (detached): ``kick_a``, ``kick_b``, ``scale`` ``(K,)``, ``offsets (K x T x 2)``, head."""
         k = self.log_kick.detach().exp()
