@@ -1,4 +1,4 @@
-"""The human beliefs under measurement noise that the training recordings do not have.
+"""The human beliefs under measurement noise and speeds that the training recordings do not have.
 
 A user's people tracker (lidar clusters, camera boxes) reports positions with errors of
 centimetres to decimetres; the ETH/UCY annotations carry about 1 mm (the interpolated UCY tracks)
@@ -21,10 +21,17 @@ with probability ``P`` by ``N(0, s²)`` per coordinate (``--outlier-sd s``, defa
 levels above ``R`` m² removed (everything else as fitted with the full grid), e.g. ``0.016`` for the
 grid before 0.3.0 (annotation-noise sd up to 12.6 cm).
 
+Faster (or slower) movers: ``--speeds S ...`` scales every held-out window about its last observed
+position by ``S`` before any noise is added (the same path shapes at ``S`` times the speed, as a
+cyclist's or a running pedestrian's; ``S = 1`` is the recording). ``--q-levels F ...`` adds the same
+checkpoint with its moving GP over the intensities ``q x F`` (``HumanIntentModel.with_intensity_levels``,
+uniform prior, nothing refitted).
+
 Usage::
 
     GSC_DATA_ROOT=/path/to/data python benchmarks/noise_robustness.py
     python benchmarks/noise_robustness.py --scenes zara1 eth --sigmas 0 0.2 --max-level 0.016
+    python benchmarks/noise_robustness.py --sigmas 0 --speeds 1 2 3 --q-levels 0.25 1 4 16
 """
 
 from __future__ import annotations
@@ -75,6 +82,15 @@ def corrupt_prefix(obs: torch.Tensor, drop: float, outliers: float, outlier_sd: 
     return out.masked_fill(missing[..., None], float("nan"))
 
 
+def scaled(obs: torch.Tensor, fut: torch.Tensor, speed: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """The windows scaled about their last observed position by ``speed`` (the same path shapes,
+    ``speed`` times as fast); ``speed = 1`` returns them unchanged."""
+    if speed == 1.0:
+        return obs, fut
+    ref = obs[:, -1:]
+    return ref + speed * (obs - ref), ref + speed * (fut - ref)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = scene_parser(__doc__)
     p.add_argument("--sigmas", nargs="+", type=float, default=[0.0, 0.05, 0.1, 0.2, 0.3], help="noise sd per coordinate (m)")
@@ -84,8 +100,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--drop", type=float, default=0.0, help="probability that a prefix measurement (not the last two) is missing")
     p.add_argument("--outliers", type=float, default=0.0, help="probability that a prefix measurement is displaced (a jump)")
     p.add_argument("--outlier-sd", type=float, default=1.0, help="sd of an outlier's displacement per coordinate (m)")
+    p.add_argument("--speeds", nargs="+", type=float, default=[1.0], help="scale each window about its last observed position")
+    p.add_argument("--q-levels", nargs="+", type=float, default=None, help="also the model over the intensities q x these")
     p.add_argument("--seed", type=int, default=1)
     args = p.parse_args(argv)
+    if any(not s > 0 for s in args.speeds):
+        p.error("--speeds must be positive")
     if not (0.0 <= args.drop < 1.0 and 0.0 <= args.outliers <= 1.0 and args.outlier_sd >= 0.0):
         p.error("--drop must be in [0, 1), --outliers in [0, 1], --outlier-sd >= 0")
     root = prepare(args)
@@ -99,17 +119,19 @@ def main(argv: list[str] | None = None) -> int:
 
     _quiet()
     t_start = time.perf_counter()
-    rows: dict[tuple[float, str], list[dict[str, float]]] = {}
-    names = ["model"] + (["model, levels <= max"] if args.max_level is not None else []) + ["Kalman filter", "const. velocity"]
+    rows: dict[tuple[float, float, str], list[dict[str, float]]] = {}
+    names = ["model"] + (["model, levels <= max"] if args.max_level is not None else [])
+    names += (["model, q grid"] if args.q_levels is not None else []) + ["Kalman filter", "const. velocity"]
     cols = (("ade", "ADE", 7), ("fde", "FDE", 7), ("min_ade", "minADE", 8), ("min_fde", "minFDE", 8), ("nll", "NLL/st", 8))
     cov = (("ml_cov39", "ML39", 6), ("ml_cov86", "ML86", 6), ("mix_cov39", "mix39", 7), ("mix_cov86", "mix86", 7))
-    head = f"{'scene':<7}{'sigma':>6}  {'belief':<22}" + "".join(f"{h:>{w}}" for _, h, w in cols + cov)
+    speed_col = args.speeds != [1.0]
+    head = f"{'scene':<7}{'sigma':>6}" + (f"{'speed':>6}" if speed_col else "") + f"  {'belief':<22}"
+    head += "".join(f"{h:>{w}}" for _, h, w in cols + cov)
 
-    def line(scene: str, sigma: float, name: str, s: dict[str, float]) -> str:
+    def line(scene: str, sigma: float, speed: float, name: str, s: dict[str, float]) -> str:
         nums = "".join(f"{s[k]:>{w}.3f}" if k in s else f"{'–':>{w}}" for k, _, w in cols)
-        return (
-            f"{scene:<7}{sigma:>6.2f}  {name:<22}" + nums + "".join(f"{100 * s[k]:>{w}.1f}" if k in s else f"{'–':>{w}}" for k, _, w in cov)
-        )
+        lead = f"{scene:<7}{sigma:>6.2f}" + (f"{speed:>6.2f}" if speed_col else "") + f"  {name:<22}"
+        return lead + nums + "".join(f"{100 * s[k]:>{w}.1f}" if k in s else f"{'–':>{w}}" for k, _, w in cov)
 
     out: list[str] = []
     for scene in args.scenes:
@@ -119,18 +141,22 @@ def main(argv: list[str] | None = None) -> int:
         beliefs = {"model": model}
         if args.max_level is not None:
             beliefs["model, levels <= max"] = truncated_levels(model, args.max_level)
+        if args.q_levels is not None:
+            beliefs["model, q grid"] = model.with_intensity_levels(args.q_levels).eval()
         kf = KalmanFilterCV(dt=dm.dt)
         kf.fit(dm.train.obs, dm.train.fut)
         beliefs["Kalman filter"] = kf
-        for sigma in args.sigmas:
-            noise = sigma * ar1_noise(dm.test.obs.shape, dm.test.fut.shape, dm.test.obs.dtype, args.corr, args.seed)
-            obs = corrupt_prefix(dm.test.obs + noise[:, : dm.test.obs.shape[1]], args.drop, args.outliers, args.outlier_sd, args.seed)
-            fut = dm.test.fut if args.clean_future else dm.test.fut + noise[:, dm.test.obs.shape[1] :]
-            for name in names:
-                scores = constant_velocity_scores(obs, fut) if name == "const. velocity" else evaluate(beliefs[name], obs, fut)
-                s = summarise_scores(scores)
-                rows.setdefault((sigma, name), []).append(s)
-                out.append(line(scene, sigma, name, s))
+        for speed in args.speeds:
+            obs0, fut0 = scaled(dm.test.obs, dm.test.fut, speed)
+            for sigma in args.sigmas:
+                noise = sigma * ar1_noise(obs0.shape, fut0.shape, obs0.dtype, args.corr, args.seed)
+                obs = corrupt_prefix(obs0 + noise[:, : obs0.shape[1]], args.drop, args.outliers, args.outlier_sd, args.seed)
+                fut = fut0 if args.clean_future else fut0 + noise[:, obs0.shape[1] :]
+                for name in names:
+                    scores = constant_velocity_scores(obs, fut) if name == "const. velocity" else evaluate(beliefs[name], obs, fut)
+                    s = summarise_scores(scores)
+                    rows.setdefault((sigma, speed, name), []).append(s)
+                    out.append(line(scene, sigma, speed, name, s))
         print(f"... {scene}: {len(dm.test)} held-out windows", file=sys.stderr, flush=True)
 
     future = "the recorded future" if args.clean_future else "the noisy future (what the tracker reports)"
@@ -143,14 +169,18 @@ def main(argv: list[str] | None = None) -> int:
         f"\nHuman beliefs under added measurement noise N(0, sigma²) per coordinate (m; {kind}), prefix and future; scored against {future}"
     )
     print("leave one scene out (eth = eth/obsmat.txt), obs 8 -> 12 at 0.4 s; shipped checkpoints; coverage in % (nominal 39.3 / 86.5)")
+    if speed_col:
+        print("speed: each window scaled about its last observed position by this factor (before the noise)")
+    if args.q_levels is not None:
+        print(f"model, q grid: the same checkpoint over the intensities q x {args.q_levels} (uniform prior, nothing refitted)")
     print(head)
     print("-" * len(head))
     print("\n".join(out))
     if len(args.scenes) > 1:
         print("-" * len(head))
-        for (sigma, name), ss in sorted(rows.items(), key=lambda kv: (kv[0][0], names.index(kv[0][1]))):
+        for (sigma, speed, name), ss in sorted(rows.items(), key=lambda kv: (kv[0][1], kv[0][0], names.index(kv[0][2]))):
             keys = set.intersection(*(set(s) for s in ss))
-            print(line("avg", sigma, name, {k: sum(s[k] for s in ss) / len(ss) for k in keys}))
+            print(line("avg", sigma, speed, name, {k: sum(s[k] for s in ss) / len(ss) for k in keys}))
     print(f"\n{time.perf_counter() - t_start:.0f} s, torch {torch.__version__}, {torch.get_num_threads()} thread(s)")
     return 0
 

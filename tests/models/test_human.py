@@ -43,7 +43,7 @@ def _dense_level(m: HumanIntentModel, j: int, o: torch.Tensor, T: int) -> tuple[
     """Dense GP regression of one agent under level j: future mean, covariance (+ r), velocity, evidence."""
     To = o.shape[0]
     tau_o, tau_f = m.obs_times(To), m.future_times(T)
-    q, r = float(m.level_q[j].detach()), float(m.level_r[j])
+    q, r = float(m.level_q[j].detach()), float(m.level_noise[j])
     ok = ~torch.isnan(o).any(-1)
     t_o = tau_o[ok]
     ref = o[ok][0]
@@ -64,8 +64,10 @@ def _dense_level(m: HumanIntentModel, j: int, o: torch.Tensor, T: int) -> tuple[
     return mean, cov, vel, ev
 
 
-def test_level_conditioning_matches_dense_gp_regression() -> None:
-    m = HumanIntentModel(q=0.05, r_levels=(1e-4, 4e-3))
+@pytest.mark.parametrize("q_levels", [(1.0,), (0.25, 1.0, 4.0)])
+def test_level_conditioning_matches_dense_gp_regression(q_levels: tuple[float, ...]) -> None:
+    m = HumanIntentModel(q=0.05, r_levels=(1e-4, 4e-3), q_levels=q_levels)
+    assert m.num_levels == 2 * len(q_levels)
     g = torch.Generator().manual_seed(0)
     B, To, T = 4, 8, 6
     t = m.obs_times(To)[:, None]
@@ -90,8 +92,9 @@ def test_level_conditioning_matches_dense_gp_regression() -> None:
             torch.testing.assert_close(ll[b] - ll[b, 0], ref - ref[0], rtol=0, atol=1e-7)
 
 
-def test_base_is_the_moment_matched_level_posterior() -> None:
-    m = HumanIntentModel(q=0.05, r_levels=(1e-4, 4e-3))
+@pytest.mark.parametrize("q_levels", [(1.0,), (0.25, 1.0, 4.0)])
+def test_base_is_the_moment_matched_level_posterior(q_levels: tuple[float, ...]) -> None:
+    m = HumanIntentModel(q=0.05, r_levels=(1e-4, 4e-3), q_levels=q_levels)
     obs, _ = synthetic_walks(3, generator=torch.Generator().manual_seed(2))
     T = 5
     with torch.no_grad():
@@ -443,3 +446,67 @@ def test_with_noise_levels_copies_the_fitted_model_onto_another_grid(fitted: Hum
     assert torch.equal(fewer.offsets, fitted.offsets) and fewer.offsets.data_ptr() != fitted.offsets.data_ptr()
     with torch.no_grad():
         assert not torch.equal(fewer.predict(obs).block_covariance, a.block_covariance)  # the grid is used
+
+
+def test_with_intensity_levels_and_its_checkpoint_round_trip(fitted: HumanIntentModel, tmp_path: Path) -> None:
+    obs, _ = synthetic_walks(50, generator=torch.Generator().manual_seed(22))
+    grid = fitted.with_intensity_levels([0.25, 1.0, 4.0])
+    assert grid.q_levels == [0.25, 1.0, 4.0] and grid.num_levels == 3 * fitted.num_levels
+    assert torch.equal(grid.offsets, fitted.offsets) and torch.equal(grid.kernel.q, fitted.kernel.q)
+    torch.testing.assert_close(
+        grid.level_q,
+        fitted.kernel.q.reshape(()) * torch.tensor([0.25, 1.0, 4.0], dtype=torch.float64).repeat_interleave(len(fitted.r_levels)),
+    )
+    assert torch.equal(grid.level_noise, fitted.level_r.repeat(3))
+    with torch.no_grad():
+        a, g = fitted.predict(obs), grid.predict(obs)
+    assert not torch.allclose(a.loc, g.loc)  # the grid is used
+    # the single factor 1 is the model itself, bit for bit
+    one = grid.with_intensity_levels([1.0])
+    with torch.no_grad():
+        b = one.predict(obs)
+    assert torch.equal(a.loc, b.loc) and torch.equal(a.block_covariance, b.block_covariance)
+    assert "q_levels" not in one.config() and grid.config()["q_levels"] == [0.25, 1.0, 4.0]
+    path = tmp_path / "grid.pt"
+    save_checkpoint(grid, path)
+    back = load_checkpoint(path)
+    assert back.q_levels == grid.q_levels
+    with torch.no_grad():
+        c = back.predict(obs)
+    assert torch.equal(c.loc, g.loc) and torch.equal(c.block_covariance, g.block_covariance)
+
+
+@pytest.mark.parametrize("bad", [(), (0.0, 1.0), (1.0, float("inf")), (1.0, 1.0)])
+def test_bad_intensity_levels_are_refused(bad: tuple[float, ...]) -> None:
+    with pytest.raises(ValueError, match="q_levels"):
+        HumanIntentModel(q_levels=bad)
+
+
+def test_intensity_grid_keeps_the_mean_when_speeds_scale() -> None:
+    """A path of the same shape covered S times as fast: with one intensity the prefix's evidence
+    moves to the noise levels and the mean lags; a log-spaced intensity grid (factor 4 = S²) keeps
+    the mean close to S times the original one. Tracks drawn from the base GP itself."""
+    m = HumanIntentModel(q=0.05, r_levels=(1e-4, 1e-3, 4e-3, 1.6e-2, 6.4e-2))
+    grid = m.with_intensity_levels([1 / 16, 1 / 4, 1.0, 4.0, 16.0])
+    To, T, B = 8, 12, 400
+    t = torch.cat([m.obs_times(To), m.future_times(T)])
+    K = integrated_wiener_covariance(t, t, 0.05, 0.0, 1.0, t[0]) + 1e-9 * torch.eye(To + T, dtype=torch.float64)
+    g = torch.Generator().manual_seed(5)
+    paths = (torch.linalg.cholesky(K) @ torch.randn(B, To + T, 2, generator=g, dtype=torch.float64)) + 1e-2 * torch.randn(
+        B, To + T, 2, generator=g, dtype=torch.float64
+    )
+    obs, fut = paths[:, :To], paths[:, To:]
+    S = 2.0
+
+    def lag(model: HumanIntentModel) -> tuple[float, float]:
+        with torch.no_grad():
+            mu1, mu2 = model.base(obs, T).mean, model.base(S * obs, T).mean
+        ade = lambda mu, f: float((mu - f).norm(dim=-1).mean())  # noqa: E731
+        return ade(mu2 / S, mu1) / ade(mu1, fut), ade(mu2, S * fut) / (S * ade(mu1, fut))
+
+    one_shift, one_ratio = lag(m)
+    grid_shift, grid_ratio = lag(grid)
+    # the grid's mean moves less under the scaling (relative to its own error) ...
+    assert grid_shift < 0.25 * one_shift, (grid_shift, one_shift)
+    # ... and its error scales nearly by S, where one intensity's grows faster
+    assert grid_ratio < 1.05 and one_ratio > grid_ratio + 0.02, (grid_ratio, one_ratio)

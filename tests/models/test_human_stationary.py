@@ -40,6 +40,17 @@ def _windows(n: int, seed: int, standing: float = 0.5) -> tuple[torch.Tensor, to
     return obs, fut
 
 
+def _dense_moving_evidence(m: HumanIntentModel, j: int, o: torch.Tensor) -> float:
+    """The moving GP's log evidence of one agent's prefix at its level j (intensity and noise)."""
+    tau_o = m.obs_times(o.shape[0])
+    q, r = float(m.level_q[j].detach()), float(m.level_noise[j])
+    ok = ~torch.isnan(o).any(-1)
+    t_o, z = tau_o[ok], o[ok] - o[ok][0]
+    Kcv = integrated_wiener_covariance(t_o, t_o, q, m.pos_var, m.vel_var, tau_o[0]) + r * torch.eye(len(t_o), dtype=F64)
+    mvn = torch.distributions.MultivariateNormal(torch.zeros(len(t_o), dtype=F64), Kcv)
+    return float(mvn.log_prob(z[:, 0]) + mvn.log_prob(z[:, 1]))
+
+
 def _dense_standing(m: HumanIntentModel, j: int, o: torch.Tensor, T: int) -> tuple[torch.Tensor, torch.Tensor, float, float]:
     """Dense GP regression of one agent under both GPs at level j: the standing one's future mean and
     covariance (+ r), and the two log evidences."""
@@ -64,8 +75,9 @@ def _dense_standing(m: HumanIntentModel, j: int, o: torch.Tensor, T: int) -> tup
     return mean, cov, float(mvn_s.log_prob(z[:, 0]) + mvn_s.log_prob(z[:, 1])), float(mvn_m.log_prob(z[:, 0]) + mvn_m.log_prob(z[:, 1]))
 
 
-def test_standing_conditioning_and_weight_match_dense_gp_regression() -> None:
-    m = _model(r_levels=(1e-4, 4e-3))
+@pytest.mark.parametrize("q_levels", [(1.0,), (0.25, 1.0, 4.0)])
+def test_standing_conditioning_and_weight_match_dense_gp_regression(q_levels: tuple[float, ...]) -> None:
+    m = _model(r_levels=(1e-4, 4e-3), q_levels=q_levels)
     obs, _ = _windows(4, seed=0)
     obs[1, 2] = obs[1, 5] = float("nan")
     obs[3, :5] = float("nan")
@@ -77,15 +89,17 @@ def test_standing_conditioning_and_weight_match_dense_gp_regression() -> None:
             odds, _, _ = m.stationary_component(batch, base.log_evidence, T)
         assert torch.equal(vel, torch.zeros_like(vel))
         for b in range(batch.shape[0]):
-            ev_s, ev_m = [], []
-            for j in range(m.num_levels):
-                mu, C, es, em = _dense_standing(m, j, batch[b], T)
+            ev_s = []
+            assert mean.shape[1] == len(m.r_levels)  # the standing GP has no intensity grid
+            for j in range(len(m.r_levels)):
+                mu, C, es, _ = _dense_standing(m, j, batch[b], T)
                 torch.testing.assert_close(mean[b, j], mu, rtol=0, atol=1e-8)
                 torch.testing.assert_close(cov[b, j], C, rtol=0, atol=1e-8)
                 ev_s.append(es)
-                ev_m.append(em)
-            # log odds = b + t (log mean_j p(z | standing, j) - log mean_j p(z | moving, j)), uniform level prior
-            bf = torch.logsumexp(torch.tensor(ev_s, dtype=F64), 0) - torch.logsumexp(torch.tensor(ev_m, dtype=F64), 0)
+            ev_m = [_dense_moving_evidence(m, j, batch[b]) for j in range(m.num_levels)]
+            # log odds = b + t (log mean_j p(z | standing, j) - log mean_j p(z | moving, j)), uniform level priors
+            lse = lambda ev: torch.logsumexp(torch.tensor(ev, dtype=F64), 0) - math.log(len(ev))  # noqa: E731
+            bf = lse(ev_s) - lse(ev_m)
             torch.testing.assert_close(odds[b], 0.4 + 0.7 * bf, rtol=0, atol=1e-7)
     # the standing regime predicts a constant position
     torch.testing.assert_close(mean[..., :1, :].expand_as(mean), mean, rtol=0, atol=1e-12)

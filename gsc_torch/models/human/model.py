@@ -62,7 +62,7 @@ from torch import nn
 
 from ...linalg import LOG_2PI, psd_safe_cholesky
 from ...mixture import GaussianMixture
-from ..human_kalman import IntegratedWienerKernel, check_observations
+from ..human_kalman import IntegratedWienerKernel, check_observations, integrated_wiener_covariance
 from ..human_kmeans import kmeans
 
 __all__ = ["HumanIntentModel", "HumanFrame", "BasePrediction", "NUM_FEATURES"]
@@ -190,6 +190,14 @@ class HumanIntentModel(nn.Module):
         r_levels: the grid of measurement-noise variances (m²), uniform prior; it should span the
             noise of the recordings the model will see (a level far below a track's noise
             makes the prediction overconfident, ``benchmarks/noise_robustness.py``).
+        q_levels: factors of the fitted ``q``: the moving GP runs over every intensity ``q x f``
+            with every noise level (a uniform prior; each track's posterior from its prefix, as
+            for ``r``). The default ``(1.0,)`` is one intensity, as every shipped checkpoint. A
+            log-spaced grid keeps the predictions nearly equivariant when speeds scale (a path
+            of the same shape covered twice as fast has twice the acceleration, four times the
+            variance ``q`` describes: with one ``q`` the prefix's evidence moves to the noise
+            levels and the mean lags; ``benchmarks/noise_robustness.py --speeds``), at the cost
+            of one conditioning per level.
         pos_var, vel_var: initial-state prior variances at the first slot (m², (m/s)²).
         max_modes: at most this many components are returned (modes + goals).
         prune_threshold: components with weight below it are pruned (``-inf`` logits).
@@ -223,6 +231,7 @@ class HumanIntentModel(nn.Module):
         num_modes: int = 5,
         q: float = 0.03,
         r_levels: Sequence[float] = (1e-6, 1e-4, 1e-3, 4e-3, 1.6e-2, 6.4e-2, 2.56e-1),
+        q_levels: Sequence[float] = (1.0,),
         pos_var: float = 100.0,
         vel_var: float = 4.0,
         max_modes: int = 5,
@@ -242,6 +251,9 @@ class HumanIntentModel(nn.Module):
         rs = [float(x) for x in r_levels]
         if not (q > 0 and math.isfinite(q)) or not rs or any(not (x > 0 and math.isfinite(x)) for x in rs):
             raise ValueError(f"q must be positive and r_levels non-empty and positive, got {q}, {rs}")
+        qs = [float(x) for x in q_levels]
+        if not qs or any(not (x > 0 and math.isfinite(x)) for x in qs) or len(set(qs)) != len(qs):
+            raise ValueError(f"q_levels must be non-empty, positive, finite and distinct, got {qs}")
         if not (pos_var > 0 and vel_var > 0):
             raise ValueError(f"pos_var and vel_var must be positive, got {pos_var}, {vel_var}")
         if not 0.0 <= prune_threshold < 1.0:
@@ -250,7 +262,7 @@ class HumanIntentModel(nn.Module):
             raise ValueError(f"stationary_q must be positive, got {stationary_q}")
         self.obs_len, self.horizon, self.dt = int(obs_len), int(horizon), float(dt)
         self.num_modes, self.max_modes, self.prune_threshold = int(num_modes), int(max_modes), float(prune_threshold)
-        self.q_init, self.r_levels = float(q), rs
+        self.q_init, self.r_levels, self.q_levels = float(q), rs, qs
         self.pos_var, self.vel_var = float(pos_var), float(vel_var)
         self.min_speed, self.goal_blend_time = float(min_speed), float(goal_blend_time)
         self.stationary, self.stationary_q_init = bool(stationary), float(stationary_q)
@@ -265,6 +277,8 @@ class HumanIntentModel(nn.Module):
         self.register_buffer("goal_rate", torch.tensor(0.5, dtype=f64))
         self.register_buffer("fitted", torch.tensor(False))
         self.register_buffer("level_r", torch.tensor(rs, dtype=f64))
+        # the intensity grid's factors (of the fitted q); from the configuration, not the state
+        self.register_buffer("level_qscale", torch.tensor(qs, dtype=f64), persistent=False)
         if self.stationary:
             # the standing regime: log q_s (m²/s), log prior odds, log temperature of the evidence ratio
             self.log_stationary_q = nn.Parameter(torch.tensor(math.log(self.stationary_q_init), dtype=f64))
@@ -281,12 +295,29 @@ class HumanIntentModel(nn.Module):
     # ------------------------------------------------------------------ configuration
     @property
     def num_levels(self) -> int:
-        return int(self.level_r.numel())
+        """``J``: the moving GP's levels, every (intensity, noise) pair of the two grids."""
+        return int(self.level_qscale.numel() * self.level_r.numel())
 
     @property
     def level_q(self) -> torch.Tensor:
-        """``(J,)`` the base intensity ``q`` (one fitted value, shared by the noise levels)."""
-        return self.kernel.q.reshape(()).expand(self.num_levels)
+        """``(J,)`` the intensity of each level: the fitted ``q`` times its factor in ``q_levels``
+        (intensity-major: level ``i J_r + j`` is factor ``i`` with noise level ``j``)."""
+        q = self.kernel.q.reshape(())
+        if self.level_qscale.numel() == 1:
+            return (q * self.level_qscale).expand(self.num_levels)
+        return (q * self.level_qscale).repeat_interleave(self.level_r.numel())
+
+    @property
+    def level_noise(self) -> torch.Tensor:
+        """``(J,)`` the measurement-noise variance of each level (``level_r`` per intensity)."""
+        return self.level_r.repeat(self.level_qscale.numel())
+
+    def _level_count(self, kind: str) -> int:
+        """Levels of the ``kind`` GP: the standing regime has no intensity grid."""
+        return self.num_levels if kind == "moving" else int(self.level_r.numel())
+
+    def _noise(self, kind: str) -> torch.Tensor:
+        return self.level_noise if kind == "moving" else self.level_r
 
     def config(self) -> dict[str, Any]:
         """The constructor arguments as plain values (for checkpoints and Lightning).
@@ -306,6 +337,8 @@ class HumanIntentModel(nn.Module):
             min_speed=self.min_speed,
             goal_blend_time=self.goal_blend_time,
         )
+        if self.q_levels != [1.0]:  # (absent: the single intensity of checkpoints before the grid)
+            cfg["q_levels"] = list(self.q_levels)
         cfg["stationary"] = self.stationary
         if self.stationary:
             cfg["stationary_q"] = self.stationary_q_init
@@ -318,10 +351,17 @@ class HumanIntentModel(nn.Module):
         modes were fitted under this model's grid, so the copy is not the model a fit on
         ``levels`` would give."""
         rs = [float(r) for r in levels]
-        copy = type(self)(**{**self.config(), "r_levels": rs})
-        state = self.state_dict()
-        state["level_r"] = torch.tensor(rs, dtype=self.level_r.dtype, device=self.level_r.device)
-        copy.load_state_dict(state)
+        return self._with_config({"r_levels": rs}, {"level_r": torch.tensor(rs, dtype=self.level_r.dtype, device=self.level_r.device)})
+
+    def with_intensity_levels(self, factors: Sequence[float] | torch.Tensor) -> HumanIntentModel:
+        """A copy whose moving GP runs over the intensities ``q x factors`` (``q_levels``; each with
+        every noise level, uniform prior), every fitted value and scene goal kept: the same
+        caveat as :meth:`with_noise_levels` (``benchmarks/noise_robustness.py --q-levels``)."""
+        return self._with_config({"q_levels": [float(f) for f in factors]}, {})
+
+    def _with_config(self, changes: dict[str, Any], state_changes: dict[str, torch.Tensor]) -> HumanIntentModel:
+        copy = type(self)(**{**self.config(), **changes}).to(self.level_r.device)
+        copy.load_state_dict({**self.state_dict(), **state_changes})
         copy.scene_goals = dict(self.scene_goals)
         return copy.train(self.training)
 
@@ -437,18 +477,27 @@ class HumanIntentModel(nn.Module):
 
     # ------------------------------------------------------------------ the base GP
     def level_kernels(self, t_obs: int, horizon: int) -> dict[str, torch.Tensor]:
-        """Gram blocks (noise-free; differentiable in ``q``): ``Koo (To x To)``, ``Kfo (T x To)``,
-        ``Kff (T x T)``, and ``kvo (To,)`` = Cov(velocity at the last slot, observations)."""
+        """Gram blocks (noise-free; differentiable in ``q``), one per level of the intensity grid
+        (``L = 1`` with a single intensity, else ``L = J``: broadcast against the noise levels):
+        ``Koo (L x To x To)``, ``Kfo (L x T x To)``, ``Kff (L x T x T)``, and ``kvo (L x To)`` =
+        Cov(velocity at the last slot, observations)."""
         tau_o, tau_f = self.obs_times(t_obs), self.future_times(horizon)
         k = self.kernel
         k.origin = float(tau_o[0])
         t = torch.cat([tau_o, tau_f])[:, None]
-        Kall = k(t).to_dense()
         To = t_obs
-        # d/dt k(t, s) at t = 0 (the last slot, after every observation time s <= 0)
         a = tau_o - tau_o[0]
-        kvo = self.vel_var * a + k.q.reshape(()) * a.pow(2) / 2.0
-        return {"Koo": Kall[:To, :To], "Kfo": Kall[To:, :To], "Kff": Kall[To:, To:], "kvo": kvo}
+        if self.level_qscale.numel() == 1 and float(self.level_qscale[0]) == 1.0:
+            Kall = k(t).to_dense()[None]
+            # d/dt k(t, s) at t = 0 (the last slot, after every observation time s <= 0)
+            kvo = (self.vel_var * a + k.q.reshape(()) * a.pow(2) / 2.0)[None]
+        else:  # one Gram matrix per intensity of the grid (the kernel's own formula)
+            q = k.q.reshape(()) * self.level_qscale  # Q
+            Kall = integrated_wiener_covariance(t[:, 0], t[:, 0], q[:, None, None], self.pos_var, self.vel_var, k.origin)
+            kvo = self.vel_var * a[None] + q[:, None] * a.pow(2)[None] / 2.0
+            Jr = self.level_r.numel()  # intensity-major, as level_q
+            Kall, kvo = Kall.repeat_interleave(Jr, 0), kvo.repeat_interleave(Jr, 0)
+        return {"Koo": Kall[:, :To, :To], "Kfo": Kall[:, To:, :To], "Kff": Kall[:, To:, To:], "kvo": kvo}
 
     def stationary_kernels(self, t_obs: int, horizon: int) -> dict[str, torch.Tensor]:
         """Gram blocks of the standing regime (noise-free; differentiable in ``q_s``): position =
@@ -458,9 +507,9 @@ class HumanIntentModel(nn.Module):
             raise RuntimeError("this model has no standing regime (stationary=False)")
         tau_o, tau_f = self.obs_times(t_obs), self.future_times(horizon)
         t = torch.cat([tau_o, tau_f]) - tau_o[0]
-        Kall = self.pos_var + self.log_stationary_q.exp() * torch.minimum(t[:, None], t[None, :])
+        Kall = (self.pos_var + self.log_stationary_q.exp() * torch.minimum(t[:, None], t[None, :]))[None]
         To = t_obs
-        return {"Koo": Kall[:To, :To], "Kfo": Kall[To:, :To], "Kff": Kall[To:, To:]}
+        return {"Koo": Kall[:, :To, :To], "Kfo": Kall[:, To:, :To], "Kff": Kall[:, To:, To:]}
 
     def _kernels(self, kind: str, t_obs: int, horizon: int) -> dict[str, torch.Tensor]:
         return self.level_kernels(t_obs, horizon) if kind == "moving" else self.stationary_kernels(t_obs, horizon)
@@ -477,12 +526,14 @@ class HumanIntentModel(nn.Module):
         c = hit[1] if hit is not None and hit[0] == key else None
         if c is None:
             k = self._kernels(kind, t_obs, horizon)
+            r, J = self._noise(kind), self._level_count(kind)
             eye_o = torch.eye(t_obs, dtype=torch.float64, device=self.level_r.device)
-            Koo = k["Koo"][None] + self.level_r[:, None, None] * eye_o
+            Koo = k["Koo"] + r[:, None, None] * eye_o
             L = psd_safe_cholesky(Koo, name="prefix covariance")
-            A = torch.cholesky_solve(k["Kfo"].T.expand(self.num_levels, -1, -1), L).transpose(-1, -2)  # J T To
+            KfoT = k["Kfo"].transpose(-1, -2)
+            A = torch.cholesky_solve(KfoT.expand(J, -1, -1), L).transpose(-1, -2)  # J T To
             eye_f = torch.eye(horizon, dtype=torch.float64, device=self.level_r.device)
-            P = k["Kff"][None] - A @ k["Kfo"].T[None] + self.level_r[:, None, None] * eye_f
+            P = k["Kff"] - A @ KfoT + r[:, None, None] * eye_f
             Linv = torch.linalg.solve_triangular(L, eye_o.expand_as(L), upper=False)
             half_logdet = L.diagonal(dim1=-2, dim2=-1).log().sum(-1)
             c = {
@@ -498,7 +549,7 @@ class HumanIntentModel(nn.Module):
                 "logdet": 2.0 * half_logdet[None],
             }
             if "kvo" in k:
-                c["av"] = torch.cholesky_solve(k["kvo"][None, :, None].expand(self.num_levels, -1, -1), L)[..., 0]  # J To
+                c["av"] = torch.cholesky_solve(k["kvo"][:, :, None].expand(J, -1, -1), L)[..., 0]  # J To
                 c["av_rows"] = c["av"].reshape(1, -1, t_obs)
             if use_cache:
                 self._solve_cache[kind] = (key, c)
@@ -547,7 +598,7 @@ class HumanIntentModel(nn.Module):
         p = self._prefix(obs)
         mean, cov, vel, ll = self._condition(p, horizon, kind)
         if vel is None:
-            vel = torch.zeros(p.o.shape[0], self.num_levels, 2, dtype=torch.float64, device=p.o.device)
+            vel = torch.zeros(p.o.shape[0], self._level_count(kind), 2, dtype=torch.float64, device=p.o.device)
         return mean, cov, vel, ll, p.valid
 
     def _condition(self, p: _Prefix, horizon: int, kind: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor]:
@@ -555,7 +606,7 @@ class HumanIntentModel(nn.Module):
         standing regime, whose velocity is zero) and the prefix log-likelihood ``ll``."""
         B, To, _ = p.o.shape
         if p.full:
-            c, zr, J = self._solves(To, horizon, kind), p.zr, self.num_levels
+            c, zr, J = self._solves(To, horizon, kind), p.zr, self._level_count(kind)
             if zr is not None:
                 mean = p.ref[:, None, None] + _level_product(c["A_rows"], (J, horizon), zr)
                 vel = _level_product(c["av_rows"], (J,), zr) if "av" in c else None
@@ -569,23 +620,24 @@ class HumanIntentModel(nn.Module):
             return mean, cov, vel, ll
         valid, z = p.valid, p.z
         k = self._kernels(kind, To, horizon)
+        r, J = self._noise(kind), self._level_count(kind)
         eye_o = torch.eye(To, dtype=torch.float64, device=z.device)
         m2 = valid[:, None, :, None] & valid[:, None, None, :]
-        Koo = torch.where(m2, (k["Koo"][None] + self.level_r[:, None, None] * eye_o)[None], eye_o)  # B J To To
+        Koo = torch.where(m2, (k["Koo"] + r[:, None, None] * eye_o)[None], eye_o)  # B J To To
         vm = valid[:, None, None, :].to(torch.float64)
-        Kfo = k["Kfo"][None, None] * vm  # B J T To
+        Kfo = k["Kfo"][None] * vm  # B L T To
         L = psd_safe_cholesky(Koo, name="prefix covariance")
         A = torch.cholesky_solve(Kfo.transpose(-1, -2), L).transpose(-1, -2)
         vel = None
         if "kvo" in k:
-            kvo = k["kvo"][None, None] * valid[:, None, :].to(torch.float64)  # B J To
+            kvo = k["kvo"][None] * valid[:, None, :].to(torch.float64)  # B L To
             av = torch.cholesky_solve(kvo[..., None], L)[..., 0]
             vel = torch.einsum("bjo,boc->bjc", av, z)
         mean = p.ref[:, None, None] + torch.einsum("bjfo,boc->bjfc", A, z)
-        w = torch.linalg.solve_triangular(L, z[:, None].expand(-1, self.num_levels, -1, -1), upper=False)
+        w = torch.linalg.solve_triangular(L, z[:, None].expand(-1, J, -1, -1), upper=False)
         ll = -0.5 * w.pow(2).sum((-1, -2)) - 2.0 * L.diagonal(dim1=-2, dim2=-1).log().sum(-1)
         eye_f = torch.eye(horizon, dtype=torch.float64, device=z.device)
-        P = k["Kff"][None, None] - A @ Kfo.transpose(-1, -2) + self.level_r[None, :, None, None] * eye_f
+        P = k["Kff"][None] - A @ Kfo.transpose(-1, -2) + r[None, :, None, None] * eye_f
         return mean, 0.5 * (P + P.transpose(-1, -2)), vel, ll
 
     @staticmethod
@@ -956,7 +1008,8 @@ class HumanIntentModel(nn.Module):
 
     def extra_repr(self) -> str:
         return (
-            f"num_modes={self.num_modes}, q={float(self.kernel.q.detach()):.4g}, r_levels={len(self.r_levels)}, max_modes={self.max_modes}, "
+            f"num_modes={self.num_modes}, q={float(self.kernel.q.detach()):.4g}, r_levels={len(self.r_levels)}, "
+            f"q_levels={len(self.q_levels)}, max_modes={self.max_modes}, "
             f"stationary={self.stationary}, "
             f"scenes_with_goals={sorted(self.scene_goals)}"
         )
