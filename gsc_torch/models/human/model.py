@@ -221,6 +221,7 @@ class HumanIntentModel(nn.Module):
     goal_rate: torch.Tensor
     fitted: torch.Tensor
     level_r: torch.Tensor
+    level_qscale: torch.Tensor
     checkpoint_meta: dict[str, Any]  # set when loaded from a checkpoint (human_checkpoint.model_from_dict)
 
     def __init__(
