@@ -197,7 +197,9 @@ class HumanIntentModel(nn.Module):
             of the same shape covered twice as fast has twice the acceleration, four times the
             variance ``q`` describes: with one ``q`` the prefix's evidence moves to the noise
             levels and the mean lags; ``benchmarks/noise_robustness.py --speeds``), at the cost
-            of one conditioning per level.
+            of one conditioning per level. Meant for a model fitted with one intensity and
+            used on faster recordings (:meth:`with_intensity_levels`): fitted under the grid,
+            the ETH/UCY models' regions came out far too wide (the model card, "Speed").
         pos_var, vel_var: initial-state prior variances at the first slot (m², (m/s)²).
         max_modes: at most this many components are returned (modes + goals).
         prune_threshold: components with weight below it are pruned (``-inf`` logits).
