@@ -257,9 +257,12 @@ class HumanCheckpoint(nn.Module):
     Args:
         path: checkpoint file; a relative path is tried from the working directory, then from the
             repository (the shipped ``checkpoints/human_eth_ucy.pt``).
+        q_levels: if given, the model runs over the intensity grid ``q x q_levels``
+            (``HumanIntentModel.with_intensity_levels``): for recordings faster than the ones it
+            was trained on, e.g. ``[1, 4, 16]`` (README, "Faster movers").
     """
 
-    def __init__(self, path: str = "checkpoints/human_eth_ucy.pt") -> None:
+    def __init__(self, path: str = "checkpoints/human_eth_ucy.pt", q_levels: list[float] | None = None) -> None:
         super().__init__()
         from ..models.human import HumanIntentModel  # the learned model layer (gpytorch)
 
@@ -267,7 +270,8 @@ class HumanCheckpoint(nn.Module):
         if not p.is_file():
             raise FileNotFoundError(f"human_model.init_args.path: checkpoint {str(path)!r} not found")
         self.path = str(path)
-        self.model = HumanIntentModel.from_checkpoint(p)
+        model = HumanIntentModel.from_checkpoint(p)
+        self.model = model if q_levels is None else model.with_intensity_levels(q_levels)  # a bad grid: ValueError naming q_levels
         # no .eval(): the model has no train/eval-dependent layers, and gpytorch constraints share one
         # transform module, so eval() here would put every later Lightning fit "in eval mode"
 

@@ -59,6 +59,7 @@ def predict_log(
     max_gap: float | None = None,
     plot_agents: Sequence[str | int] | None = None,
     plot_dir: str | None = None,
+    q_levels: list[float] | None = None,
 ) -> dict[str, Any]:
     """Predict every window of ``log`` with the human model checkpoint ``model``; write ``out``.
 
@@ -72,6 +73,7 @@ def predict_log(
         stride: points between window starts of one track.
         max_gap: the longest gap bridged when resampling (s; default ``2 dt``).
         plot_agents: agent ids to draw (numbers or strings; PNG, into ``plot_dir``, default ``out``'s folder).
+        q_levels: run the model over the intensity grid ``q x q_levels`` (``HumanCheckpoint``).
 
     Returns:
         ``{"out": path, "windows": n, "agents": m, "plots": [...]}``.
@@ -91,7 +93,7 @@ def predict_log(
         rd["columns"] = dict(columns)
     spec = LogSpec(path=str(log), format=format, unit_scale=unit_scale, time_scale=time_scale, reader=rd)
     ((rec, summary),) = load_logs([spec], dt, max_gap=max_gap)
-    human = HumanCheckpoint(model)
+    human = HumanCheckpoint(model, q_levels=q_levels)
     w = extract_windows(rec, obs_len, horizon, dt, stride=stride, dtype=torch.float64)
     if len(w) == 0:
         raise ValueError(

@@ -81,3 +81,26 @@ def test_cli_one_line_errors(lab_csv, tmp_path, capsys):
     assert "median walking speed" in capsys.readouterr().err
     assert main(["--model", MODEL, "--log", str(tmp_path / "none.csv")]) == 2
     assert "not found" in capsys.readouterr().err
+
+
+def test_q_levels_run_the_checkpoint_over_an_intensity_grid(lab_csv, tmp_path):
+    """``HumanCheckpoint(q_levels=...)`` (and ``gsc-predict --q_levels``) is the checkpoint's
+    ``with_intensity_levels``; a bad grid is an error naming the argument."""
+    from gsc_torch.models import HumanIntentModel
+
+    cols = {"t": "stamp", "agent": "id", "x": "px", "y": "py"}
+    out = tmp_path / "grid.ndjson"
+    predict_log(MODEL, str(lab_csv), out=str(out), unit_scale=0.001, columns=cols, stride=8, q_levels=[1.0, 4.0, 16.0])
+    recs = read_predictions(out)
+    ((rec, _),) = load_logs([LogSpec(str(lab_csv), unit_scale=0.001, reader={"columns": cols})], 0.4)
+    w = extract_windows(rec, 8, 12, 0.4, stride=8, dtype=torch.float64)
+    ref = HumanIntentModel.from_checkpoint(MODEL).with_intensity_levels([1.0, 4.0, 16.0])
+    with torch.no_grad():
+        gm = ref.predict(w.obs, horizon=12)
+        plain = HumanCheckpoint(MODEL).predict(w.obs, horizon=12)
+    i = len(recs) // 2
+    keep = (gm.weights[i] > 0) & torch.isfinite(gm.logits[i])
+    assert np.allclose(recs[i]["means"], gm.loc[i][keep].reshape(-1, 2, 12).transpose(-1, -2).numpy(), atol=1e-12)
+    assert not torch.allclose(gm.block_covariance, plain.block_covariance)  # the grid is used
+    with pytest.raises(ValueError, match="q_levels must be"):
+        HumanCheckpoint(MODEL, q_levels=[0.0, 1.0])
