@@ -109,8 +109,10 @@ def main(argv: list[str] | None = None) -> int:
         q, dt = float(model.kernel.q.detach()), model.dt
         t = torch.arange(To + T, dtype=torch.float64) * dt
         levels = [float(r) for r in model.level_r]
-        z = o - o[:, :1]
-        iwp = [(iwp_kernel(t, q, model.pos_var, model.vel_var), r) for r in levels]
+        z = o - o[:, :1]  # the model's levels (intensity, noise), re-derived
+        iwp = [
+            (iwp_kernel(t, float(qj), model.pos_var, model.vel_var), float(rj)) for qj, rj in zip(model.level_q.detach(), model.level_noise)
+        ]
         mine, _ = evidence_average(iwp, z, To)
         if not torch.allclose(mine + o[:, :1], base.mean, rtol=0.0, atol=1e-6):  # the same conditioning as the model's
             raise RuntimeError(f"{scene}: the IWP re-derivation disagrees with the model's base GP")
