@@ -27,6 +27,9 @@ cyclist's or a running pedestrian's; ``S = 1`` is the recording). ``--q-levels F
 checkpoint with its moving GP over the intensities ``q x F`` (``HumanIntentModel.with_intensity_levels``,
 uniform prior, nothing refitted).
 
+A track that has just appeared: ``--prefix N`` keeps only the last ``N`` observed points of each
+prefix (the earlier ones missing, NaN rows), after the noise and the corruptions.
+
 Usage::
 
     GSC_DATA_ROOT=/path/to/data python benchmarks/noise_robustness.py
@@ -102,8 +105,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--outlier-sd", type=float, default=1.0, help="sd of an outlier's displacement per coordinate (m)")
     p.add_argument("--speeds", nargs="+", type=float, default=[1.0], help="scale each window about its last observed position")
     p.add_argument("--q-levels", nargs="+", type=float, default=None, help="also the model over the intensities q x these")
+    p.add_argument("--prefix", type=int, default=None, help="keep only the last N observed points of each prefix")
     p.add_argument("--seed", type=int, default=1)
     args = p.parse_args(argv)
+    if args.prefix is not None and args.prefix < 2:
+        p.error("--prefix must be >= 2 (a velocity needs two points)")
     if any(not s > 0 for s in args.speeds):
         p.error("--speeds must be positive")
     if not (0.0 <= args.drop < 1.0 and 0.0 <= args.outliers <= 1.0 and args.outlier_sd >= 0.0):
@@ -151,6 +157,9 @@ def main(argv: list[str] | None = None) -> int:
             for sigma in args.sigmas:
                 noise = sigma * ar1_noise(obs0.shape, fut0.shape, obs0.dtype, args.corr, args.seed)
                 obs = corrupt_prefix(obs0 + noise[:, : obs0.shape[1]], args.drop, args.outliers, args.outlier_sd, args.seed)
+                if args.prefix is not None and args.prefix < obs.shape[1]:
+                    obs = obs.clone()
+                    obs[:, : obs.shape[1] - args.prefix] = float("nan")
                 fut = fut0 if args.clean_future else fut0 + noise[:, obs0.shape[1] :]
                 for name in names:
                     scores = constant_velocity_scores(obs, fut) if name == "const. velocity" else evaluate(beliefs[name], obs, fut)
@@ -165,6 +174,8 @@ def main(argv: list[str] | None = None) -> int:
         kind += f"; {100 * args.drop:g} % of prefix measurements missing"
     if args.outliers:
         kind += f"; {100 * args.outliers:g} % of prefix measurements displaced by N(0, {args.outlier_sd:g}²)"
+    if args.prefix is not None:
+        kind += f"; only the last {args.prefix} prefix points observed"
     print(
         f"\nHuman beliefs under added measurement noise N(0, sigma²) per coordinate (m; {kind}), prefix and future; scored against {future}"
     )
