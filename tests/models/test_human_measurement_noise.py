@@ -1,10 +1,18 @@
-"""A shipped human model on a held-out ETH/UCY scene measured by a noisy tracker (real data).
+"""A shipped human model on a held-out ETH/UCY scene unlike its training recordings (real data).
 
-The ETH/UCY annotations carry millimetres to a few centimetres of noise; a user's people tracker
-decimetres. ``benchmarks/noise_robustness.py`` prints the full table; this checks its headline on
-zara1 end to end: with 30 cm of white noise on every coordinate (prefix and the scored future),
-the shipped leave-one-scene-out model's 86 % regions still hold about 86 % of the noisy futures,
-and the same checkpoint without its two top noise levels (the grid before 0.3.0) does not.
+``benchmarks/noise_robustness.py`` prints the full tables; these check two headlines on zara1 end
+to end:
+
+* measured by a noisy tracker (the ETH/UCY annotations carry millimetres to a few centimetres of
+  noise, a user's people tracker decimetres): with 30 cm of white noise on every coordinate
+  (prefix and the scored future), the shipped leave-one-scene-out model's 86 % regions still hold
+  about 86 % of the noisy futures, and the same checkpoint without its two top noise levels (the
+  grid before 0.3.0) does not;
+* walkers twice as fast (every window scaled about its last observed position by 2: the same
+  path shapes at twice the speed): the shipped model's mean lags and its regions are too narrow,
+  and the same checkpoint over the intensity grid ``q x {1, 4, 16}``
+  (``HumanIntentModel.with_intensity_levels``, nothing refitted) is near nominal and more
+  accurate; at the recorded speed the grid changes ADE by little.
 """
 
 from __future__ import annotations
@@ -14,23 +22,28 @@ from pathlib import Path
 import pytest
 import torch
 
-from gsc_torch.evaluation.calibration import coverage, trajectory_scores
+from gsc_torch.evaluation.calibration import coverage, summarise_scores, trajectory_scores
 from gsc_torch.models import HumanIntentModel
 
 pytestmark = pytest.mark.realdata  # skipped without the recordings (tests/conftest.py)
 CHECKPOINT = Path(__file__).resolve().parents[2] / "checkpoints" / "human_loo_zara1.pt"
 
 
-def test_the_shipped_model_stays_calibrated_under_a_tracker_s_noise() -> None:
+def _held_out() -> tuple[torch.Tensor, torch.Tensor, HumanIntentModel]:
+    """zara1's held-out windows (prefixes, futures) and its shipped leave-one-scene-out model."""
     from gsc_torch.training import TrajectoryDataModule
 
     dm = TrajectoryDataModule(test_scene="zara1")
     dm.setup("fit")
     assert dm.test is not None
+    return dm.test.obs, dm.test.fut, HumanIntentModel.from_checkpoint(CHECKPOINT)
+
+
+def test_the_shipped_model_stays_calibrated_under_a_tracker_s_noise() -> None:
+    obs, fut, model = _held_out()
     g = torch.Generator().manual_seed(1)
-    obs = dm.test.obs + 0.3 * torch.randn(dm.test.obs.shape, generator=g, dtype=dm.test.obs.dtype)
-    fut = dm.test.fut + 0.3 * torch.randn(dm.test.fut.shape, generator=g, dtype=dm.test.fut.dtype)
-    model = HumanIntentModel.from_checkpoint(CHECKPOINT)
+    obs = obs + 0.3 * torch.randn(obs.shape, generator=g, dtype=obs.dtype)
+    fut = fut + 0.3 * torch.randn(fut.shape, generator=g, dtype=fut.dtype)
     assert max(model.r_levels) >= 0.09  # the shipped grid reaches the noise (sd 30 cm = 0.09 m²)
     covered = {}
     for name, m in (("shipped", model), ("grid to 1.6e-2", model.with_noise_levels(model.level_r[model.level_r <= 0.016]))):
@@ -41,3 +54,23 @@ def test_the_shipped_model_stays_calibrated_under_a_tracker_s_noise() -> None:
     # measured: 50.4 / 89.3 % against 24.2 / 63.3 % (benchmarks/noise_robustness.py, seed 1)
     assert 0.80 < c86 < 0.95 and 0.33 < c39 < 0.60, covered
     assert o86 < 0.75 and o39 < 0.33, covered
+
+
+def test_the_intensity_grid_keeps_a_fitted_model_calibrated_at_twice_the_speed() -> None:
+    obs1, fut1, model = _held_out()
+    assert model.q_levels == [1.0]  # the shipped checkpoints have one intensity
+    grid = model.with_intensity_levels([1.0, 4.0, 16.0])
+    ref = obs1[:, -1:]
+    scores = {}
+    for speed in (1.0, 2.0):
+        obs, fut = ref + speed * (obs1 - ref), ref + speed * (fut1 - ref)
+        for name, m in (("shipped", model), ("grid", grid)):
+            with torch.no_grad():
+                scores[name, speed] = summarise_scores(trajectory_scores(m.predict(obs, fut.shape[1]), fut, mixture_levels=False))
+    s2, g2 = scores["shipped", 2.0], scores["grid", 2.0]
+    # measured (benchmarks/noise_robustness.py --sigmas 0 --speeds 1 2 --q-levels 1 4 16):
+    # ML 86 % region 73.7 % shipped, 87.5 % over the grid; ADE 1.012 against 0.881 m
+    assert s2["ml_cov86"] < 0.80 and 0.82 < g2["ml_cov86"] < 0.95, (s2, g2)
+    assert g2["ade"] < 0.92 * s2["ade"], (s2, g2)
+    # at the recorded speed: ADE 0.453 and 0.439 m
+    assert abs(scores["grid", 1.0]["ade"] - scores["shipped", 1.0]["ade"]) < 0.05 * scores["shipped", 1.0]["ade"], scores
