@@ -29,6 +29,11 @@ uniform prior, nothing refitted).
 
 A track that has just appeared: ``--prefix N`` keeps only the last ``N`` observed points of each
 prefix (the earlier ones missing, NaN rows), after the noise and the corruptions.
+``--pooled-prior`` adds the same checkpoint with a prior over its noise levels pooled from the
+sensor's other tracks (``HumanIntentModel.noise_posterior`` averaged over full prefixes, then
+``with_noise_prior``), cross-fitted by person: the windows of every other person (in the order of
+first appearance) give the prior of the rest, and the reverse, so no window's prior reads a
+position of its own track.
 
 Usage::
 
@@ -94,6 +99,25 @@ def scaled(obs: torch.Tensor, fut: torch.Tensor, speed: float) -> tuple[torch.Te
     return ref + speed * (obs - ref), ref + speed * (fut - ref)
 
 
+def person_halves(agent_ids: list[str]) -> torch.Tensor:
+    """``(N,)`` bool: the windows of every other person, in the order of first appearance."""
+    order: dict[str, int] = {}
+    for a in agent_ids:
+        order.setdefault(a, len(order))
+    return torch.tensor([order[a] % 2 == 0 for a in agent_ids])
+
+
+def pooled_prior_scores(model, calib: torch.Tensor, obs: torch.Tensor, fut: torch.Tensor, halves: torch.Tensor, evaluate) -> dict:
+    """Per-window scores of ``model`` with a noise prior pooled from the other half's full prefixes
+    ``calib`` (cross-fitted: each half's prior from the other half's people)."""
+    out: dict[str, list[torch.Tensor]] = {}
+    for h in (halves, ~halves):
+        prior = model.noise_posterior(calib[~h]).mean(0)
+        for k, v in evaluate(model.with_noise_prior(prior), obs[h], fut[h]).items():
+            out.setdefault(k, []).append(v)
+    return {k: torch.cat(v) for k, v in out.items()}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = scene_parser(__doc__)
     p.add_argument("--sigmas", nargs="+", type=float, default=[0.0, 0.05, 0.1, 0.2, 0.3], help="noise sd per coordinate (m)")
@@ -106,6 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--speeds", nargs="+", type=float, default=[1.0], help="scale each window about its last observed position")
     p.add_argument("--q-levels", nargs="+", type=float, default=None, help="also the model over the intensities q x these")
     p.add_argument("--prefix", type=int, default=None, help="keep only the last N observed points of each prefix")
+    p.add_argument("--pooled-prior", action="store_true", help="also the model with a noise prior pooled from other tracks")
     p.add_argument("--seed", type=int, default=1)
     args = p.parse_args(argv)
     if args.prefix is not None and args.prefix < 2:
@@ -127,7 +152,8 @@ def main(argv: list[str] | None = None) -> int:
     t_start = time.perf_counter()
     rows: dict[tuple[float, float, str], list[dict[str, float]]] = {}
     names = ["model"] + (["model, levels <= max"] if args.max_level is not None else [])
-    names += (["model, q grid"] if args.q_levels is not None else []) + ["Kalman filter", "const. velocity"]
+    names += (["model, q grid"] if args.q_levels is not None else []) + (["model, pooled prior"] if args.pooled_prior else [])
+    names += ["Kalman filter", "const. velocity"]
     cols = (("ade", "ADE", 7), ("fde", "FDE", 7), ("min_ade", "minADE", 8), ("min_fde", "minFDE", 8), ("nll", "NLL/st", 8))
     cov = (("ml_cov39", "ML39", 6), ("ml_cov86", "ML86", 6), ("mix_cov39", "mix39", 7), ("mix_cov86", "mix86", 7))
     speed_col = args.speeds != [1.0]
@@ -149,6 +175,7 @@ def main(argv: list[str] | None = None) -> int:
             beliefs["model, levels <= max"] = truncated_levels(model, args.max_level)
         if args.q_levels is not None:
             beliefs["model, q grid"] = model.with_intensity_levels(args.q_levels).eval()
+        halves = person_halves(dm.test.agent_ids)
         kf = KalmanFilterCV(dt=dm.dt)
         kf.fit(dm.train.obs, dm.train.fut)
         beliefs["Kalman filter"] = kf
@@ -157,12 +184,18 @@ def main(argv: list[str] | None = None) -> int:
             for sigma in args.sigmas:
                 noise = sigma * ar1_noise(obs0.shape, fut0.shape, obs0.dtype, args.corr, args.seed)
                 obs = corrupt_prefix(obs0 + noise[:, : obs0.shape[1]], args.drop, args.outliers, args.outlier_sd, args.seed)
+                calib = obs  # the sensor's full prefixes (the pooled prior's data)
                 if args.prefix is not None and args.prefix < obs.shape[1]:
                     obs = obs.clone()
                     obs[:, : obs.shape[1] - args.prefix] = float("nan")
                 fut = fut0 if args.clean_future else fut0 + noise[:, obs0.shape[1] :]
                 for name in names:
-                    scores = constant_velocity_scores(obs, fut) if name == "const. velocity" else evaluate(beliefs[name], obs, fut)
+                    if name == "const. velocity":
+                        scores = constant_velocity_scores(obs, fut)
+                    elif name == "model, pooled prior":
+                        scores = pooled_prior_scores(model, calib, obs, fut, halves, evaluate)
+                    else:
+                        scores = evaluate(beliefs[name], obs, fut)
                     s = summarise_scores(scores)
                     rows.setdefault((sigma, speed, name), []).append(s)
                     out.append(line(scene, sigma, speed, name, s))
@@ -184,6 +217,8 @@ def main(argv: list[str] | None = None) -> int:
         print("speed: each window scaled about its last observed position by this factor (before the noise)")
     if args.q_levels is not None:
         print(f"model, q grid: the same checkpoint over the intensities q x {args.q_levels} (uniform prior, nothing refitted)")
+    if args.pooled_prior:
+        print("model, pooled prior: the same checkpoint with its noise levels' prior pooled from the other people's full prefixes")
     print(head)
     print("-" * len(head))
     print("\n".join(out))

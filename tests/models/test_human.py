@@ -510,3 +510,61 @@ def test_intensity_grid_keeps_the_mean_when_speeds_scale() -> None:
     assert grid_shift < 0.25 * one_shift, (grid_shift, one_shift)
     # ... and its error scales nearly by S, where one intensity's grows faster
     assert grid_ratio < 1.05 and one_ratio > grid_ratio + 0.02, (grid_ratio, one_ratio)
+
+
+def test_noise_prior_weighs_the_levels(fitted: HumanIntentModel, tmp_path: Path) -> None:
+    """``noise_prior``: a prior on one level is the model on that level alone (moving GP and
+    standing regime); a uniform one is the default; it survives a checkpoint; it belongs to its grid."""
+    obs, _ = synthetic_walks(40, generator=torch.Generator().manual_seed(23))
+    obs[3, :6] = float("nan")  # a two-point prefix (the masked path)
+    J = len(fitted.r_levels)
+    with torch.no_grad():
+        a = fitted.predict(obs)
+        u = fitted.with_noise_prior([1.0] * J).predict(obs)
+        torch.testing.assert_close(u.loc, a.loc, rtol=0, atol=1e-12)
+        torch.testing.assert_close(u.block_covariance, a.block_covariance, rtol=0, atol=1e-12)
+        for j in (0, J - 1):
+            w = [1e-200] * J
+            w[j] = 1.0
+            one = fitted.with_noise_prior(w).predict(obs)
+            single = fitted.with_noise_levels([fitted.r_levels[j]]).predict(obs)
+            torch.testing.assert_close(one.loc, single.loc, rtol=0, atol=1e-9)
+            torch.testing.assert_close(one.block_covariance, single.block_covariance, rtol=0, atol=1e-9)
+            torch.testing.assert_close(one.logits, single.logits, rtol=0, atol=1e-9)
+    m = fitted.with_noise_prior([2.0] + [1.0] * (J - 1))
+    assert m.noise_prior is not None and abs(sum(m.noise_prior) - 1.0) < 1e-15 and m.config()["noise_prior"] == m.noise_prior
+    assert "noise_prior" not in fitted.config() and m.with_noise_levels(fitted.r_levels[:2]).noise_prior is None
+    path = tmp_path / "prior.pt"
+    save_checkpoint(m, path)
+    with torch.no_grad():
+        assert torch.equal(load_checkpoint(path).predict(obs).loc, m.predict(obs).loc)
+    with pytest.raises(ValueError, match="noise_prior"):
+        HumanIntentModel(noise_prior=[1.0, 2.0])  # not one weight per level
+    with pytest.raises(ValueError, match="noise_prior"):
+        fitted.with_noise_prior([0.0] + [1.0] * (J - 1))
+
+
+def test_pooled_noise_posterior_finds_the_sensor_and_helps_a_two_point_prefix() -> None:
+    """Tracks drawn from the base GP with noise sd 1 cm: the posterior pooled over their full
+    prefixes puts its mass at and below 1 cm, and with it as the prior a two-point prefix of a new
+    track is predicted closer to its future than under the uniform prior (four of whose seven
+    levels are sd 6 cm and more)."""
+    m = HumanIntentModel(q=0.05, stationary=False)
+    To, T, B = 8, 12, 600
+    t = torch.cat([m.obs_times(To), m.future_times(T)])
+    K = integrated_wiener_covariance(t, t, 0.05, 0.0, 1.0, t[0]) + 1e-9 * torch.eye(To + T, dtype=torch.float64)
+    g = torch.Generator().manual_seed(6)
+    clean = torch.linalg.cholesky(K) @ torch.randn(2 * B, To + T, 2, generator=g, dtype=torch.float64)
+    noisy = clean + 0.01 * torch.randn(clean.shape, generator=g, dtype=torch.float64)
+    calib, new = noisy[:B], noisy[B:]
+    prior = m.noise_posterior(calib[:, :To]).mean(0)
+    torch.testing.assert_close(prior.sum(), torch.tensor(1.0, dtype=torch.float64))
+    r = torch.tensor(m.r_levels, dtype=torch.float64)
+    assert float(prior[r <= 1e-4].sum()) > 0.8, prior  # sd <= 1 cm
+    obs = new[:, :To].clone()
+    obs[:, : To - 2] = float("nan")
+    fut = clean[B:, To:]
+    with torch.no_grad():
+        err_u = (m.base(obs, T).mean - fut).norm(dim=-1).mean()
+        err_p = (m.with_noise_prior(prior).base(obs, T).mean - fut).norm(dim=-1).mean()
+    assert float(err_p) < 0.96 * float(err_u), (float(err_p), float(err_u))  # measured 0.789 against 0.846

@@ -200,6 +200,11 @@ class HumanIntentModel(nn.Module):
             of one conditioning per level. Meant for a model fitted with one intensity and
             used on faster recordings (:meth:`with_intensity_levels`): fitted under the grid,
             the ETH/UCY models' regions came out far too wide (the model card, "Speed").
+        noise_prior: prior weights of the noise levels (one per ``r_levels`` entry, normalised;
+            ``None``: uniform). Noise is a property of the sensor, shared by its tracks: a prefix
+            too short to tell the levels apart (two points) is otherwise decided by the uniform
+            prior. :meth:`noise_posterior` pooled over a recording's prefixes estimates it;
+            :meth:`with_noise_prior` sets it on a fitted model.
         pos_var, vel_var: initial-state prior variances at the first slot (m², (m/s)²).
         max_modes: at most this many components are returned (modes + goals).
         prune_threshold: components with weight below it are pruned (``-inf`` logits).
@@ -224,6 +229,7 @@ class HumanIntentModel(nn.Module):
     fitted: torch.Tensor
     level_r: torch.Tensor
     level_qscale: torch.Tensor
+    noise_log_prior: torch.Tensor
     checkpoint_meta: dict[str, Any]  # set when loaded from a checkpoint (human_checkpoint.model_from_dict)
 
     def __init__(
@@ -235,6 +241,7 @@ class HumanIntentModel(nn.Module):
         q: float = 0.03,
         r_levels: Sequence[float] = (1e-6, 1e-4, 1e-3, 4e-3, 1.6e-2, 6.4e-2, 2.56e-1),
         q_levels: Sequence[float] = (1.0,),
+        noise_prior: Sequence[float] | None = None,
         pos_var: float = 100.0,
         vel_var: float = 4.0,
         max_modes: int = 5,
@@ -257,6 +264,9 @@ class HumanIntentModel(nn.Module):
         qs = [float(x) for x in q_levels]
         if not qs or any(not (x > 0 and math.isfinite(x)) for x in qs) or len(set(qs)) != len(qs):
             raise ValueError(f"q_levels must be non-empty, positive, finite and distinct, got {qs}")
+        prior = None if noise_prior is None else [float(x) for x in noise_prior]
+        if prior is not None and (len(prior) != len(rs) or any(not (x > 0 and math.isfinite(x)) for x in prior)):
+            raise ValueError(f"noise_prior must hold one positive finite weight per noise level ({len(rs)}), got {prior}")
         if not (pos_var > 0 and vel_var > 0):
             raise ValueError(f"pos_var and vel_var must be positive, got {pos_var}, {vel_var}")
         if not 0.0 <= prune_threshold < 1.0:
@@ -266,6 +276,7 @@ class HumanIntentModel(nn.Module):
         self.obs_len, self.horizon, self.dt = int(obs_len), int(horizon), float(dt)
         self.num_modes, self.max_modes, self.prune_threshold = int(num_modes), int(max_modes), float(prune_threshold)
         self.q_init, self.r_levels, self.q_levels = float(q), rs, qs
+        self.noise_prior = None if prior is None else [x / math.fsum(prior) for x in prior]
         self.pos_var, self.vel_var = float(pos_var), float(vel_var)
         self.min_speed, self.goal_blend_time = float(min_speed), float(goal_blend_time)
         self.stationary, self.stationary_q_init = bool(stationary), float(stationary_q)
@@ -282,6 +293,8 @@ class HumanIntentModel(nn.Module):
         self.register_buffer("level_r", torch.tensor(rs, dtype=f64))
         # the intensity grid's factors (of the fitted q); from the configuration, not the state
         self.register_buffer("level_qscale", torch.tensor(qs, dtype=f64), persistent=False)
+        lp = torch.zeros(0, dtype=f64) if self.noise_prior is None else torch.tensor(self.noise_prior, dtype=f64).log()
+        self.register_buffer("noise_log_prior", lp, persistent=False)  # empty: uniform
         if self.stationary:
             # the standing regime: log q_s (m²/s), log prior odds, log temperature of the evidence ratio
             self.log_stationary_q = nn.Parameter(torch.tensor(math.log(self.stationary_q_init), dtype=f64))
@@ -322,6 +335,16 @@ class HumanIntentModel(nn.Module):
     def _noise(self, kind: str) -> torch.Tensor:
         return self.level_noise if kind == "moving" else self.level_r
 
+    def level_log_prior(self, kind: str = "moving") -> torch.Tensor | None:
+        """``(J,)`` the log prior over the ``kind`` GP's levels: ``noise_prior`` per noise level,
+        uniform over the intensities; ``None`` when both are uniform (the default)."""
+        if self.noise_log_prior.numel() == 0:
+            return None
+        if kind != "moving":
+            return self.noise_log_prior
+        Jq = self.level_qscale.numel()
+        return self.noise_log_prior.repeat(Jq) - math.log(Jq)
+
     def config(self) -> dict[str, Any]:
         """The constructor arguments as plain values (for checkpoints and Lightning).
 
@@ -342,6 +365,8 @@ class HumanIntentModel(nn.Module):
         )
         if self.q_levels != [1.0]:  # (absent: the single intensity of checkpoints before the grid)
             cfg["q_levels"] = list(self.q_levels)
+        if self.noise_prior is not None:  # (absent: uniform)
+            cfg["noise_prior"] = list(self.noise_prior)
         cfg["stationary"] = self.stationary
         if self.stationary:
             cfg["stationary_q"] = self.stationary_q_init
@@ -354,13 +379,29 @@ class HumanIntentModel(nn.Module):
         modes were fitted under this model's grid, so the copy is not the model a fit on
         ``levels`` would give."""
         rs = [float(r) for r in levels]
-        return self._with_config({"r_levels": rs}, {"level_r": torch.tensor(rs, dtype=self.level_r.dtype, device=self.level_r.device)})
+        state = {"level_r": torch.tensor(rs, dtype=self.level_r.dtype, device=self.level_r.device)}
+        return self._with_config({"r_levels": rs, "noise_prior": None}, state)  # a prior belongs to its grid
 
     def with_intensity_levels(self, factors: Sequence[float] | torch.Tensor) -> HumanIntentModel:
         """A copy whose moving GP runs over the intensities ``q x factors`` (``q_levels``; each with
         every noise level, uniform prior), every fitted value and scene goal kept: the same
         caveat as :meth:`with_noise_levels` (``benchmarks/noise_robustness.py --q-levels``)."""
         return self._with_config({"q_levels": [float(f) for f in factors]}, {})
+
+    def with_noise_prior(self, weights: Sequence[float] | torch.Tensor | None) -> HumanIntentModel:
+        """A copy with the prior ``weights`` over the noise levels (``noise_prior``; ``None``:
+        uniform), every fitted value and scene goal kept, e.g. a sensor's pooled
+        :meth:`noise_posterior`."""
+        w = None if weights is None else [float(x) for x in torch.as_tensor(weights, dtype=torch.float64).reshape(-1)]
+        return self._with_config({"noise_prior": w}, {})
+
+    def noise_posterior(self, obs: torch.Tensor) -> torch.Tensor:
+        """``(B x J_r)`` each prefix's posterior over the noise levels (the intensities marginalised)
+        under this model's prior. Averaged over a recording's prefixes (long ones: they tell the
+        levels apart), it is the sensor's noise distribution, a ``noise_prior`` for its tracks."""
+        with torch.no_grad():
+            post = self.base(obs, 1).level_log_post.exp()
+        return post.reshape(post.shape[0], self.level_qscale.numel(), self.level_r.numel()).sum(1)
 
     def _with_config(self, changes: dict[str, Any], state_changes: dict[str, torch.Tensor]) -> HumanIntentModel:
         copy = type(self)(**{**self.config(), **changes}).to(self.level_r.device)
@@ -644,11 +685,18 @@ class HumanIntentModel(nn.Module):
         return mean, 0.5 * (P + P.transpose(-1, -2)), vel, ll
 
     @staticmethod
-    def _level_average(ll: torch.Tensor, mean_j: torch.Tensor, cov_j: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """Moment-match the level mixture (uniform prior): ``log posterior (B x J)``, ``log evidence (B,)``,
-        ``mean (B x T x 2)``, per-channel ``cov (B x 2 x T x T)``, the posterior weights ``(B x J)``."""
-        lp = torch.log_softmax(ll, -1)
-        evidence = torch.logsumexp(ll, -1) - math.log(ll.shape[-1])
+    def _level_average(
+        ll: torch.Tensor, mean_j: torch.Tensor, cov_j: torch.Tensor, log_prior: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, ...]:
+        """Moment-match the level mixture (``log_prior (J,)``, normalised; ``None``: uniform):
+        ``log posterior (B x J)``, ``log evidence (B,)``, ``mean (B x T x 2)``, per-channel
+        ``cov (B x 2 x T x T)``, the posterior weights ``(B x J)``."""
+        if log_prior is None:
+            lp = torch.log_softmax(ll, -1)
+            evidence = torch.logsumexp(ll, -1) - math.log(ll.shape[-1])
+        else:
+            lp = torch.log_softmax(ll + log_prior, -1)
+            evidence = torch.logsumexp(ll + log_prior, -1)
         w = lp.exp()
         B, J, T, _ = mean_j.shape
         # the level sums as batched products: the bmm calls matmul makes (the same bits), fewer dispatches
@@ -671,7 +719,7 @@ class HumanIntentModel(nn.Module):
         """:meth:`base` of a prepared prefix."""
         mean_j, cov_j, vel_j, ll = self._condition(p, T, "moving")
         assert vel_j is not None
-        lp, evidence, mean, cov, w = self._level_average(ll, mean_j, cov_j)  # uniform prior over the grid
+        lp, evidence, mean, cov, w = self._level_average(ll, mean_j, cov_j, self.level_log_prior("moving"))
         vel = torch.bmm(w[:, None, :], vel_j)[:, 0]
         speed = torch.linalg.vector_norm(vel, dim=-1)  # what Tensor.norm(dim=-1) calls
         dev = vel.device
@@ -791,7 +839,7 @@ class HumanIntentModel(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """:meth:`stationary_component` of a prepared prefix."""
         mean_j, cov_j, _, ll = self._condition(p, horizon, "stationary")
-        _, evidence, mean, cov, _ = self._level_average(ll, mean_j, cov_j)
+        _, evidence, mean, cov, _ = self._level_average(ll, mean_j, cov_j, self.level_log_prior("stationary"))
         return self.standing_log_odds(evidence, moving_evidence), mean, cov
 
     def standing_log_odds(self, evidence: torch.Tensor, moving_evidence: torch.Tensor) -> torch.Tensor:
