@@ -31,7 +31,7 @@ A track that has just appeared: ``--prefix N`` keeps only the last ``N`` observe
 prefix (the earlier ones missing, NaN rows), after the noise and the corruptions.
 ``--pooled-prior`` adds the same checkpoint with a prior over its noise levels pooled from the
 sensor's other tracks (``HumanIntentModel.noise_posterior`` averaged over full prefixes, then
-``with_noise_prior``), cross-fitted by person: the windows of every other person (in the order of
+``with_noise_prior``), cross-fitted by track: the windows of every other track (in the order of
 first appearance) give the prior of the rest, and the reverse, so no window's prior reads a
 position of its own track.
 
@@ -99,12 +99,14 @@ def scaled(obs: torch.Tensor, fut: torch.Tensor, speed: float) -> tuple[torch.Te
     return ref + speed * (obs - ref), ref + speed * (fut - ref)
 
 
-def person_halves(agent_ids: list[str]) -> torch.Tensor:
-    """``(N,)`` bool: the windows of every other person, in the order of first appearance."""
-    order: dict[str, int] = {}
-    for a in agent_ids:
-        order.setdefault(a, len(order))
-    return torch.tensor([order[a] % 2 == 0 for a in agent_ids])
+def person_halves(track_end: torch.Tensor) -> torch.Tensor:
+    """``(N,)`` bool: the windows of every other track, in the order of first appearance (a
+    window's track is known by where it ends, ``WindowSet.track_end``; unknown ends count alone)."""
+    order: dict[object, int] = {}
+    keys = [tuple(row) if all(v == v for v in row) else ("window", i) for i, row in enumerate(track_end.tolist())]
+    for k in keys:
+        order.setdefault(k, len(order))
+    return torch.tensor([order[k] % 2 == 0 for k in keys])
 
 
 def pooled_prior_scores(model, calib: torch.Tensor, obs: torch.Tensor, fut: torch.Tensor, halves: torch.Tensor, evaluate) -> dict:
@@ -175,7 +177,7 @@ def main(argv: list[str] | None = None) -> int:
             beliefs["model, levels <= max"] = truncated_levels(model, args.max_level)
         if args.q_levels is not None:
             beliefs["model, q grid"] = model.with_intensity_levels(args.q_levels).eval()
-        halves = person_halves(dm.test.agent_ids)
+        halves = person_halves(dm.test.track_end)
         kf = KalmanFilterCV(dt=dm.dt)
         kf.fit(dm.train.obs, dm.train.fut)
         beliefs["Kalman filter"] = kf
