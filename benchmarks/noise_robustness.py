@@ -220,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.q_levels is not None:
         print(f"model, q grid: the same checkpoint over the intensities q x {args.q_levels} (uniform prior, nothing refitted)")
     if args.pooled_prior:
-        print("model, pooled prior: the same checkpoint with its noise levels' prior pooled from the other people's full prefixes")
+        print("model, pooled prior: the same checkpoint with its noise levels' prior pooled from the other tracks' full prefixes")
     print(head)
     print("-" * len(head))
     print("\n".join(out))
