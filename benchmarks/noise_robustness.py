@@ -109,9 +109,11 @@ def person_halves(track_end: torch.Tensor) -> torch.Tensor:
     return torch.tensor([order[k] % 2 == 0 for k in keys])
 
 
-def pooled_prior_scores(model, calib: torch.Tensor, obs: torch.Tensor, fut: torch.Tensor, halves: torch.Tensor, evaluate) -> dict:
+def pooled_prior_scores(model, calib: torch.Tensor, obs: torch.Tensor, fut: torch.Tensor, halves: torch.Tensor) -> dict:
     """Per-window scores of ``model`` with a noise prior pooled from the other half's full prefixes
-    ``calib`` (cross-fitted: each half's prior from the other half's people)."""
+    ``calib`` (cross-fitted: each half's prior from the other half's tracks)."""
+    from bench_intent import evaluate
+
     out: dict[str, list[torch.Tensor]] = {}
     for h in (halves, ~halves):
         prior = model.noise_posterior(calib[~h]).mean(0)
@@ -195,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
                     if name == "const. velocity":
                         scores = constant_velocity_scores(obs, fut)
                     elif name == "model, pooled prior":
-                        scores = pooled_prior_scores(model, calib, obs, fut, halves, evaluate)
+                        scores = pooled_prior_scores(model, calib, obs, fut, halves)
                     else:
                         scores = evaluate(beliefs[name], obs, fut)
                     s = summarise_scores(scores)

@@ -21,7 +21,6 @@ learned parameters enter each mode's covariance as a scale and a rank-one term,
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import torch
@@ -76,8 +75,7 @@ def base_nll(model: HumanIntentModel, obs: torch.Tensor, fut: torch.Tensor) -> t
     """``(N,)`` exact ``-log sum_j p(j | prefix) N(future | mean_j, P_j)`` of the base GP's noise levels."""
     T = fut.shape[1]
     mean, cov, _, ll, valid = model.condition(obs, T)
-    prior = model.level_log_prior("moving")
-    lp = torch.log_softmax(ll if prior is None else ll + prior, -1)  # N J
+    lp, _ = model.level_posterior(ll, model.level_log_prior("moving"))  # N J
     # a fully observed batch shares one covariance per level (expanded): factor it once
     r = fut.to(torch.float64)[:, None] - mean  # N J T 2
     if bool(valid.all()):
@@ -256,10 +254,8 @@ def _stationary_log_density(
         return odds, -0.5 * e_s.pow(2).sum((-1, -2)) - L.diagonal(dim1=-2, dim2=-1).log().sum((-1, -2)) - T * LOG_2PI
     mean_j, _, _, ll, _ = model.condition(obs, T, kind="stationary")
     prior = model.level_log_prior("stationary")
-    if prior is not None:
-        ll = ll + prior + math.log(ll.shape[-1])  # the uniform average below becomes the prior's
-    w = torch.softmax(ll, -1)  # N J
-    odds = model.standing_log_odds(torch.logsumexp(ll, -1) - math.log(ll.shape[-1]), moving_evidence)
+    w = torch.softmax(ll if prior is None else ll + prior, -1)  # N J: the level posterior
+    odds = model.standing_log_odds(model.level_posterior(ll, prior)[1], moving_evidence)
     q = model.log_stationary_q.exp()
     tau = model.future_times(T)
     r = model.level_r

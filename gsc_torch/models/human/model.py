@@ -318,10 +318,7 @@ class HumanIntentModel(nn.Module):
     def level_q(self) -> torch.Tensor:
         """``(J,)`` the intensity of each level: the fitted ``q`` times its factor in ``q_levels``
         (intensity-major: level ``i J_r + j`` is factor ``i`` with noise level ``j``)."""
-        q = self.kernel.q.reshape(())
-        if self.level_qscale.numel() == 1:
-            return (q * self.level_qscale).expand(self.num_levels)
-        return (q * self.level_qscale).repeat_interleave(self.level_r.numel())
+        return (self.kernel.q.reshape(()) * self.level_qscale).repeat_interleave(self.level_r.numel())
 
     @property
     def level_noise(self) -> torch.Tensor:
@@ -531,15 +528,13 @@ class HumanIntentModel(nn.Module):
         t = torch.cat([tau_o, tau_f])[:, None]
         To = t_obs
         a = tau_o - tau_o[0]
-        if self.level_qscale.numel() == 1 and float(self.level_qscale[0]) == 1.0:
-            Kall = k(t).to_dense()[None]
-            # d/dt k(t, s) at t = 0 (the last slot, after every observation time s <= 0)
-            kvo = (self.vel_var * a + k.q.reshape(()) * a.pow(2) / 2.0)[None]
-        else:  # one Gram matrix per intensity of the grid (the kernel's own formula)
-            q = k.q.reshape(()) * self.level_qscale  # Q
-            Kall = integrated_wiener_covariance(t[:, 0], t[:, 0], q[:, None, None], self.pos_var, self.vel_var, k.origin)
-            kvo = self.vel_var * a[None] + q[:, None] * a.pow(2)[None] / 2.0
-            Jr = self.level_r.numel()  # intensity-major, as level_q
+        # one Gram matrix per intensity of the grid: the kernel's own formula, batched over q
+        q = k.q.reshape(()) * self.level_qscale  # Q
+        Kall = integrated_wiener_covariance(t[:, 0], t[:, 0], q[:, None, None], self.pos_var, self.vel_var, k.origin)
+        # d/dt k(t, s) at t = 0 (the last slot, after every observation time s <= 0)
+        kvo = self.vel_var * a[None] + q[:, None] * a.pow(2)[None] / 2.0
+        Jr = self.level_r.numel()
+        if self.level_qscale.numel() > 1:  # intensity-major, as level_q (one intensity broadcasts)
             Kall, kvo = Kall.repeat_interleave(Jr, 0), kvo.repeat_interleave(Jr, 0)
         return {"Koo": Kall[:, :To, :To], "Kfo": Kall[:, To:, :To], "Kff": Kall[:, To:, To:], "kvo": kvo}
 
@@ -685,18 +680,21 @@ class HumanIntentModel(nn.Module):
         return mean, 0.5 * (P + P.transpose(-1, -2)), vel, ll
 
     @staticmethod
+    def level_posterior(ll: torch.Tensor, log_prior: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``log posterior (B x J)`` and ``log evidence (B,)`` of the levels from their prefix
+        log-likelihoods ``ll (B x J)`` and ``log_prior (J,)`` (normalised; ``None``: uniform)."""
+        if log_prior is None:
+            return torch.log_softmax(ll, -1), torch.logsumexp(ll, -1) - math.log(ll.shape[-1])
+        return torch.log_softmax(ll + log_prior, -1), torch.logsumexp(ll + log_prior, -1)
+
+    @staticmethod
     def _level_average(
         ll: torch.Tensor, mean_j: torch.Tensor, cov_j: torch.Tensor, log_prior: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, ...]:
-        """Moment-match the level mixture (``log_prior (J,)``, normalised; ``None``: uniform):
-        ``log posterior (B x J)``, ``log evidence (B,)``, ``mean (B x T x 2)``, per-channel
-        ``cov (B x 2 x T x T)``, the posterior weights ``(B x J)``."""
-        if log_prior is None:
-            lp = torch.log_softmax(ll, -1)
-            evidence = torch.logsumexp(ll, -1) - math.log(ll.shape[-1])
-        else:
-            lp = torch.log_softmax(ll + log_prior, -1)
-            evidence = torch.logsumexp(ll + log_prior, -1)
+        """Moment-match the level mixture (:meth:`level_posterior`): ``log posterior (B x J)``,
+        ``log evidence (B,)``, ``mean (B x T x 2)``, per-channel ``cov (B x 2 x T x T)``, the
+        posterior weights ``(B x J)``."""
+        lp, evidence = HumanIntentModel.level_posterior(ll, log_prior)
         w = lp.exp()
         B, J, T, _ = mean_j.shape
         # the level sums as batched products: the bmm calls matmul makes (the same bits), fewer dispatches
