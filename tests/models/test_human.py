@@ -39,8 +39,26 @@ def _walker(speed: float, heading: float, n: int = 8, start=(0.0, 0.0), dt: floa
     return (torch.tensor(start, dtype=torch.float64) + speed * t[:, None] * d)[None]
 
 
+def _piecewise_iwp(
+    t: torch.Tensor, s: torch.Tensor, t0: float, pos_var: float, vel_var: float, q_before: float, q_after: float
+) -> torch.Tensor:
+    """Position covariance of white acceleration of intensity ``q_before`` up to time 0 (the last slot)
+    and ``q_after`` from it, from the definition ``pos_var + vel_var (t - t0)(s - t0) + int_t0^min(t, s)
+    q(u) (t - u)(s - u) du``, the integral in closed form: independent of the model's kernel code."""
+    a, b = t[:, None], s[None, :]
+    lo = torch.minimum(a, b)
+
+    def F(u: torch.Tensor | float) -> torch.Tensor:  # an antiderivative of (t - u)(s - u) in u
+        return a * b * u - (a + b) * u**2 / 2 + u**3 / 3  # type: ignore[operator]
+
+    before = F(torch.clamp(lo, max=0.0)) - F(t0)
+    after = torch.where(lo > 0, F(lo) - F(0.0), torch.zeros_like(lo))
+    return pos_var + vel_var * (a - t0) * (b - t0) + q_before * before + q_after * after
+
+
 def _dense_level(m: HumanIntentModel, j: int, o: torch.Tensor, T: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, float]:
-    """Dense GP regression of one agent under level j: future mean, covariance (+ r), velocity, evidence."""
+    """Dense GP regression of one agent under level j: future mean, covariance (+ r), velocity, evidence.
+    With ``future_intensity="fitted"`` the future block is that of the two-intensity process."""
     To = o.shape[0]
     tau_o, tau_f = m.obs_times(To), m.future_times(T)
     q, r = float(m.level_q[j].detach()), float(m.level_noise[j])
@@ -50,6 +68,8 @@ def _dense_level(m: HumanIntentModel, j: int, o: torch.Tensor, T: int) -> tuple[
     Koo = integrated_wiener_covariance(t_o, t_o, q, m.pos_var, m.vel_var, tau_o[0]) + r * torch.eye(len(t_o), dtype=torch.float64)
     Kfo = integrated_wiener_covariance(tau_f, t_o, q, m.pos_var, m.vel_var, tau_o[0])
     Kff = integrated_wiener_covariance(tau_f, tau_f, q, m.pos_var, m.vel_var, tau_o[0])
+    if m.future_intensity == "fitted":
+        Kff = _piecewise_iwp(tau_f, tau_f, float(tau_o[0]), m.pos_var, m.vel_var, q, float(m.kernel.q.detach()))
     # Cov(velocity at 0, position at s) by a central finite difference of the kernel in its first argument
     h = 1e-5
     kp = integrated_wiener_covariance(torch.tensor([h], dtype=torch.float64), t_o, q, m.pos_var, m.vel_var, tau_o[0])
@@ -64,9 +84,23 @@ def _dense_level(m: HumanIntentModel, j: int, o: torch.Tensor, T: int) -> tuple[
     return mean, cov, vel, ev
 
 
-@pytest.mark.parametrize("q_levels", [(1.0,), (0.25, 1.0, 4.0)])
-def test_level_conditioning_matches_dense_gp_regression(q_levels: tuple[float, ...]) -> None:
-    m = HumanIntentModel(q=0.05, r_levels=(1e-4, 4e-3), q_levels=q_levels)
+def test_the_two_intensity_covariance_is_the_kernel_for_one_intensity() -> None:
+    m = HumanIntentModel()
+    t = torch.cat([m.obs_times(8), m.future_times(5)])
+    torch.testing.assert_close(
+        _piecewise_iwp(t, t, float(t[0]), 100.0, 4.0, 0.05, 0.05),
+        integrated_wiener_covariance(t, t, 0.05, 100.0, 4.0, t[0]),
+        rtol=0,
+        atol=1e-12,
+    )
+
+
+GRIDS = [((1.0,), "levels"), ((0.25, 1.0, 4.0), "levels"), ((0.25, 1.0, 4.0), "fitted")]
+
+
+@pytest.mark.parametrize(("q_levels", "future"), GRIDS)
+def test_level_conditioning_matches_dense_gp_regression(q_levels: tuple[float, ...], future: str) -> None:
+    m = HumanIntentModel(q=0.05, r_levels=(1e-4, 4e-3), q_levels=q_levels, future_intensity=future)
     assert m.num_levels == 2 * len(q_levels)
     g = torch.Generator().manual_seed(0)
     B, To, T = 4, 8, 6
@@ -92,9 +126,9 @@ def test_level_conditioning_matches_dense_gp_regression(q_levels: tuple[float, .
             torch.testing.assert_close(ll[b] - ll[b, 0], ref - ref[0], rtol=0, atol=1e-7)
 
 
-@pytest.mark.parametrize("q_levels", [(1.0,), (0.25, 1.0, 4.0)])
-def test_base_is_the_moment_matched_level_posterior(q_levels: tuple[float, ...]) -> None:
-    m = HumanIntentModel(q=0.05, r_levels=(1e-4, 4e-3), q_levels=q_levels)
+@pytest.mark.parametrize(("q_levels", "future"), GRIDS)
+def test_base_is_the_moment_matched_level_posterior(q_levels: tuple[float, ...], future: str) -> None:
+    m = HumanIntentModel(q=0.05, r_levels=(1e-4, 4e-3), q_levels=q_levels, future_intensity=future)
     obs, _ = synthetic_walks(3, generator=torch.Generator().manual_seed(2))
     T = 5
     with torch.no_grad():
@@ -480,6 +514,60 @@ def test_with_intensity_levels_and_its_checkpoint_round_trip(fitted: HumanIntent
 def test_bad_intensity_levels_are_refused(bad: tuple[float, ...]) -> None:
     with pytest.raises(ValueError, match="q_levels"):
         HumanIntentModel(q_levels=bad)
+    with pytest.raises(ValueError, match="future_intensity"):
+        HumanIntentModel(future_intensity="past")
+
+
+def test_fitted_future_intensity(fitted: HumanIntentModel, tmp_path: Path) -> None:
+    """``future_intensity="fitted"``: the grid's means are the grid's (the state estimate), the future's
+    spread the fitted intensity's: narrower than each level's own for the higher factors, wider for the
+    lower; a single intensity is the model itself bit for bit; it survives a checkpoint."""
+    obs, _ = synthetic_walks(30, generator=torch.Generator().manual_seed(24))
+    grid = fitted.with_intensity_levels([0.25, 1.0, 4.0])
+    both = grid._with_config({"future_intensity": "fitted"}, {})
+    with torch.no_grad():
+        mean_g, cov_g, _, ll_g, _ = grid.condition(obs, 12)
+        mean_f, cov_f, _, ll_f, _ = both.condition(obs, 12)
+    assert torch.equal(mean_g, mean_f) and torch.equal(ll_g, ll_f)  # the past is the grid's
+    Jr = len(fitted.r_levels)
+    end_var = lambda c: c[:, :, -1, -1]  # noqa: E731
+    assert bool((end_var(cov_f)[:, :Jr] > end_var(cov_g)[:, :Jr]).all())  # factor 0.25: the fitted q is rougher
+    torch.testing.assert_close(cov_f[:, Jr : 2 * Jr], cov_g[:, Jr : 2 * Jr], rtol=0, atol=1e-12)  # factor 1
+    assert bool((end_var(cov_f)[:, 2 * Jr :] < end_var(cov_g)[:, 2 * Jr :]).all())  # factor 4
+    one = fitted._with_config({"future_intensity": "fitted"}, {})
+    with torch.no_grad():
+        a, b = fitted.predict(obs), one.predict(obs)
+    assert torch.equal(a.loc, b.loc) and torch.equal(a.block_covariance, b.block_covariance)
+    assert both.config()["future_intensity"] == "fitted" and "future_intensity" not in grid.config()
+    path = tmp_path / "fitted.pt"
+    save_checkpoint(both, path)
+    back = load_checkpoint(path)
+    assert back.future_intensity == "fitted"
+    with torch.no_grad():
+        assert torch.equal(back.predict(obs).block_covariance, both.predict(obs).block_covariance)
+
+
+def test_base_mode_is_the_base_prediction(tmp_path: Path) -> None:
+    """``base_mode``: mode 0's mean is the base GP's mean exactly, before and after fitting (its
+    offsets are not fitted and not counted); the other modes are fitted; it survives a checkpoint."""
+    obs, fut = synthetic_walks(600, generator=torch.Generator().manual_seed(25))
+    m = HumanIntentModel(base_mode=True)
+    plain = HumanIntentModel()
+    assert m.parameter_count() == plain.parameter_count() - 2 * m.horizon
+    m.fit(obs, fut, max_iter=15)
+    with torch.no_grad():
+        base = m.base(obs[:20], 12)
+        means = m.mode_means(base, 12)
+    assert torch.equal(means[:, 0], base.mean)
+    offsets = m.hyperparameters()["offsets"]
+    assert torch.equal(offsets[0], torch.zeros_like(offsets[0])) and float(offsets[1:].abs().max()) > 0
+    assert m.config()["base_mode"] is True and "base_mode" not in plain.config()
+    path = tmp_path / "base_mode.pt"
+    save_checkpoint(m, path)
+    back = load_checkpoint(path)
+    assert back.base_mode
+    with torch.no_grad():
+        assert torch.equal(back.predict(obs[:20]).loc, m.predict(obs[:20]).loc)
 
 
 def test_intensity_grid_keeps_the_mean_when_speeds_scale() -> None:

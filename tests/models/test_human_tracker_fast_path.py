@@ -17,11 +17,13 @@ SHIPPED = Path(__file__).resolve().parents[2] / "checkpoints" / "human_loo_zara1
 @pytest.mark.parametrize("num_agents", [1, 3])
 @pytest.mark.parametrize("with_goals", [False, True])
 @pytest.mark.parametrize("horizon", [12, 5])
-@pytest.mark.parametrize("q_grid", [False, True])
-def test_tracker_equals_batch_prediction_with_the_standing_regime(num_agents: int, with_goals: bool, horizon: int, q_grid: bool) -> None:
+@pytest.mark.parametrize("q_grid", [None, "levels", "fitted"])
+def test_tracker_equals_batch_prediction_with_the_standing_regime(
+    num_agents: int, with_goals: bool, horizon: int, q_grid: str | None
+) -> None:
     model = HumanIntentModel.from_checkpoint(SHIPPED)
-    if q_grid:  # an intensity grid (HumanIntentModel(q_levels=...)): the same paths, more levels
-        model = model.with_intensity_levels([0.25, 1.0, 4.0])
+    if q_grid is not None:  # an intensity grid (HumanIntentModel(q_levels=...)): the same paths, more levels
+        model = model._with_config({"q_levels": [0.25, 1.0, 4.0], "future_intensity": q_grid, "base_mode": q_grid == "fitted"}, {})
     assert model.stationary
     goals = torch.tensor([[10.0, 0.0], [0.0, 10.0]]) if with_goals else None
     g = torch.Generator().manual_seed(num_agents)

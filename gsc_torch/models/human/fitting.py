@@ -166,7 +166,8 @@ def init_modes(
         raise ValueError(f"training futures have {T} steps, the model predicts horizon={model.horizon}")
     x = (stats.heading_resid[mv] / stats.speed[mv, None, None]).reshape(int(mv.sum()), -1)
     w = stats.speed[mv].pow(2) if weighting == "metres" else None
-    res = kmeans(x, model.num_modes, fixed=x.median(0).values[None], generator=g, restarts=restarts, weights=w)
+    first = torch.zeros_like(x[:1]) if model.base_mode else x.median(0).values[None]  # base_mode: the base GP's mean itself
+    res = kmeans(x, model.num_modes, fixed=first, generator=g, restarts=restarts, weights=w)
     model.offsets.copy_(res.centres.reshape(model.num_modes, T, 2))
     model.head_bias.copy_((res.counts.to(torch.float64) + 1.0).log())
     model.head_weight.zero_()
@@ -188,7 +189,7 @@ def mixture_nll(model: HumanIntentModel, stats: TrainingStatistics, standing: bo
 def _mode_log_terms(model: HumanIntentModel, stats: TrainingStatistics) -> torch.Tensor:
     """``(N x K)`` ``log w_k + log N(future | mode k)`` of the intention modes."""
     T = stats.resid.shape[-1]
-    off = torch.einsum("bij,ktj->bkti", stats.rotation, model.offsets[:, :T]) * stats.speed[:, None, None, None]  # N K T 2
+    off = torch.einsum("bij,ktj->bkti", stats.rotation, model.mode_offsets(T)) * stats.speed[:, None, None, None]  # N K T 2
     e = stats.resid[:, None] - torch.einsum("bcst,bktc->bkcs", stats.whiten, off)  # N K 2 T
     # Sigma = g C + beta tau tau^T = g (C + (beta / g) tau tau^T): Sherman-Morrison in C's whitened frame
     g = model.covariance_scale()[None, :, None]  # 1 K 1

@@ -184,7 +184,8 @@ class HumanIntentModel(nn.Module):
         horizon: predicted steps the modes were learned for (shorter horizons truncate the
             offsets, longer ones extrapolate them linearly).
         dt: seconds between steps.
-        num_modes: intention modes ``K`` (mode 0 starts at the median offset).
+        num_modes: intention modes ``K`` (mode 0 starts at the median offset, or is the base
+            prediction: ``base_mode``).
         q: initial white-acceleration intensity of the base GP (m²/s³), fitted by
             :func:`~gsc_torch.models.human.fitting.fit_base_noise`.
         r_levels: the grid of measurement-noise variances (m²), uniform prior; it should span the
@@ -200,6 +201,18 @@ class HumanIntentModel(nn.Module):
             of one conditioning per level. Meant for a model fitted with one intensity and
             used on faster recordings (:meth:`with_intensity_levels`): fitted under the grid,
             the ETH/UCY models' regions came out far too wide (the model card, "Speed").
+        future_intensity: the intensity after the last observation. ``"levels"`` (the default):
+            each level's own ``q x f``, the track keeps the roughness its prefix showed (what
+            faster movers need). ``"fitted"``: the fitted ``q`` for every level, the grid then
+            only estimates the track's current state (its position and velocity, from a prefix
+            whose roughness is unknown) and the future's spread is the population's, learned by
+            the likelihood of the futures. The process is white acceleration of intensity
+            ``q x f`` up to the last slot and ``q`` after it, an exact GP: the future block of
+            the covariance gains ``(q - q f) W``, ``W`` the unit-intensity IWP from the last
+            slot. Equal to ``"levels"`` for the single intensity ``(1.0,)``.
+        base_mode: mode 0 is the base GP's own prediction (its offset zero, not fitted; the
+            other modes are offsets from it), instead of a fitted offset that starts at the
+            training windows' median.
         noise_prior: prior weights of the noise levels (one per ``r_levels`` entry, normalised;
             ``None``: uniform). Noise is a property of the sensor, shared by its tracks: a prefix
             too short to tell the levels apart (two points) is otherwise decided by the uniform
@@ -241,6 +254,8 @@ class HumanIntentModel(nn.Module):
         q: float = 0.03,
         r_levels: Sequence[float] = (1e-6, 1e-4, 1e-3, 4e-3, 1.6e-2, 6.4e-2, 2.56e-1),
         q_levels: Sequence[float] = (1.0,),
+        future_intensity: str = "levels",
+        base_mode: bool = False,
         noise_prior: Sequence[float] | None = None,
         pos_var: float = 100.0,
         vel_var: float = 4.0,
@@ -264,6 +279,8 @@ class HumanIntentModel(nn.Module):
         qs = [float(x) for x in q_levels]
         if not qs or any(not (x > 0 and math.isfinite(x)) for x in qs) or len(set(qs)) != len(qs):
             raise ValueError(f"q_levels must be non-empty, positive, finite and distinct, got {qs}")
+        if future_intensity not in ("levels", "fitted"):
+            raise ValueError(f"future_intensity must be 'levels' or 'fitted', got {future_intensity!r}")
         prior = None if noise_prior is None else [float(x) for x in noise_prior]
         if prior is not None and (len(prior) != len(rs) or any(not (x > 0 and math.isfinite(x)) for x in prior)):
             raise ValueError(f"noise_prior must hold one positive finite weight per noise level ({len(rs)}), got {prior}")
@@ -276,6 +293,7 @@ class HumanIntentModel(nn.Module):
         self.obs_len, self.horizon, self.dt = int(obs_len), int(horizon), float(dt)
         self.num_modes, self.max_modes, self.prune_threshold = int(num_modes), int(max_modes), float(prune_threshold)
         self.q_init, self.r_levels, self.q_levels = float(q), rs, qs
+        self.future_intensity, self.base_mode = str(future_intensity), bool(base_mode)
         self.noise_prior = None if prior is None else [x / math.fsum(prior) for x in prior]
         self.pos_var, self.vel_var = float(pos_var), float(vel_var)
         self.min_speed, self.goal_blend_time = float(min_speed), float(goal_blend_time)
@@ -362,6 +380,10 @@ class HumanIntentModel(nn.Module):
         )
         if self.q_levels != [1.0]:  # (absent: the single intensity of checkpoints before the grid)
             cfg["q_levels"] = list(self.q_levels)
+        if self.future_intensity != "levels":  # (absent: each level's own intensity)
+            cfg["future_intensity"] = self.future_intensity
+        if self.base_mode:  # (absent: every offset fitted)
+            cfg["base_mode"] = True
         if self.noise_prior is not None:  # (absent: uniform)
             cfg["noise_prior"] = list(self.noise_prior)
         cfg["stationary"] = self.stationary
@@ -413,7 +435,7 @@ class HumanIntentModel(nn.Module):
             "kick_a": k[:, 0].clone(),
             "kick_b": k[:, 1].clone(),
             "scale": self.covariance_scale().detach().clone(),
-            "offsets": self.offsets.detach().clone(),
+            "offsets": self.mode_offsets(self.horizon).detach().clone(),
             "head_weight": self.head_weight.detach().clone(),
             "head_bias": self.head_bias.detach().clone(),
         }
@@ -435,7 +457,8 @@ class HumanIntentModel(nn.Module):
 
     def parameter_count(self) -> int:
         """Fitted scalars: ``q`` plus :meth:`mode_parameters` plus :meth:`standing_parameters`."""
-        return 1 + sum(p.numel() for p in self.mode_parameters() + self.standing_parameters())
+        fixed = self.offsets[0].numel() if self.base_mode else 0  # mode 0's offsets: zero, not fitted
+        return 1 + sum(p.numel() for p in self.mode_parameters() + self.standing_parameters()) - fixed
 
     def _apply(self, fn, recurse=True):  # type: ignore[no-untyped-def]
         self._solve_cache, self._const_cache = {}, {}
@@ -533,10 +556,17 @@ class HumanIntentModel(nn.Module):
         Kall = integrated_wiener_covariance(t[:, 0], t[:, 0], q[:, None, None], self.pos_var, self.vel_var, k.origin)
         # d/dt k(t, s) at t = 0 (the last slot, after every observation time s <= 0)
         kvo = self.vel_var * a[None] + q[:, None] * a.pow(2)[None] / 2.0
+        Kff = Kall[:, To:, To:]
+        if self.future_intensity == "fitted" and any(f != 1.0 for f in self.q_levels):
+            # white acceleration of intensity q x f before the last slot and the fitted q after it:
+            # the future block gains (q - q f) W, W the unit-intensity IWP from the last slot (the
+            # cross block is unchanged: the past does not see the noise that comes after it)
+            W = integrated_wiener_covariance(tau_f, tau_f, 1.0, 0.0, 0.0, 0.0)
+            Kff = Kff + (k.q.reshape(()) - q)[:, None, None] * W
         Jr = self.level_r.numel()
         if self.level_qscale.numel() > 1:  # intensity-major, as level_q (one intensity broadcasts)
-            Kall, kvo = Kall.repeat_interleave(Jr, 0), kvo.repeat_interleave(Jr, 0)
-        return {"Koo": Kall[:, :To, :To], "Kfo": Kall[:, To:, :To], "Kff": Kall[:, To:, To:], "kvo": kvo}
+            Kall, kvo, Kff = Kall.repeat_interleave(Jr, 0), kvo.repeat_interleave(Jr, 0), Kff.repeat_interleave(Jr, 0)
+        return {"Koo": Kall[:, :To, :To], "Kfo": Kall[:, To:, :To], "Kff": Kff, "kvo": kvo}
 
     def stationary_kernels(self, t_obs: int, horizon: int) -> dict[str, torch.Tensor]:
         """Gram blocks of the standing regime (noise-free; differentiable in ``q_s``): position =
@@ -779,7 +809,9 @@ class HumanIntentModel(nn.Module):
     def mode_offsets(self, horizon: int) -> torch.Tensor:
         """``(K x horizon x 2)`` heading-frame offsets per unit speed (seconds; truncated or linearly
         extrapolated beyond ``horizon``)."""
-        c = self.offsets
+        c: torch.Tensor = self.offsets
+        if self.base_mode:  # mode 0 is the base GP's own prediction
+            c = torch.cat([torch.zeros_like(c[:1]), c[1:]])
         if horizon <= self.horizon:
             return c[:, :horizon]
         prev = c[:, -2] if self.horizon > 1 else torch.zeros_like(c[:, -1])
