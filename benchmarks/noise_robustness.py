@@ -133,6 +133,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--outlier-sd", type=float, default=1.0, help="sd of an outlier's displacement per coordinate (m)")
     p.add_argument("--speeds", nargs="+", type=float, default=[1.0], help="scale each window about its last observed position")
     p.add_argument("--q-levels", nargs="+", type=float, default=None, help="also the model over the intensities q x these")
+    p.add_argument(
+        "--future-intensity",
+        choices=("levels", "fitted"),
+        default="levels",
+        help="the --q-levels model's intensity after the last slot (HumanIntentModel(future_intensity=...))",
+    )
     p.add_argument("--prefix", type=int, default=None, help="keep only the last N observed points of each prefix")
     p.add_argument("--pooled-prior", action="store_true", help="also the model with a noise prior pooled from other tracks")
     p.add_argument("--seed", type=int, default=1)
@@ -178,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.max_level is not None:
             beliefs["model, levels <= max"] = truncated_levels(model, args.max_level)
         if args.q_levels is not None:
-            beliefs["model, q grid"] = model.with_intensity_levels(args.q_levels).eval()
+            beliefs["model, q grid"] = model.with_intensity_levels(args.q_levels, args.future_intensity).eval()
         halves = person_halves(dm.test.track_end)
         kf = KalmanFilterCV(dt=dm.dt)
         kf.fit(dm.train.obs, dm.train.fut)
@@ -220,7 +226,11 @@ def main(argv: list[str] | None = None) -> int:
     if speed_col:
         print("speed: each window scaled about its last observed position by this factor (before the noise)")
     if args.q_levels is not None:
-        print(f"model, q grid: the same checkpoint over the intensities q x {args.q_levels} (uniform prior, nothing refitted)")
+        after = "each level's own" if args.future_intensity == "levels" else "the fitted q"
+        print(
+            f"model, q grid: the same checkpoint over the intensities q x {args.q_levels} (uniform prior, nothing refitted; "
+            f"after the last slot {after})"
+        )
     if args.pooled_prior:
         print("model, pooled prior: the same checkpoint with its noise levels' prior pooled from the other tracks' full prefixes")
     print(head)

@@ -260,9 +260,14 @@ class HumanCheckpoint(nn.Module):
         q_levels: if given, the model runs over the intensity grid ``q x q_levels``
             (``HumanIntentModel.with_intensity_levels``): for recordings faster than the ones it
             was trained on, e.g. ``[1, 4, 16]`` (README, "Faster movers").
+        future_intensity: with ``q_levels``, the intensity after the last observation
+            (``HumanIntentModel(future_intensity=...)``: ``"levels"`` or ``"fitted"``; default: the
+            checkpoint's).
     """
 
-    def __init__(self, path: str = "checkpoints/human_eth_ucy.pt", q_levels: list[float] | None = None) -> None:
+    def __init__(
+        self, path: str = "checkpoints/human_eth_ucy.pt", q_levels: list[float] | None = None, future_intensity: str | None = None
+    ) -> None:
         super().__init__()
         from ..models.human import HumanIntentModel  # the learned model layer (gpytorch)
 
@@ -271,7 +276,10 @@ class HumanCheckpoint(nn.Module):
             raise FileNotFoundError(f"human_model.init_args.path: checkpoint {str(path)!r} not found")
         self.path = str(path)
         model = HumanIntentModel.from_checkpoint(p)
-        self.model = model if q_levels is None else model.with_intensity_levels(q_levels)  # a bad grid: ValueError naming q_levels
+        if future_intensity is not None and q_levels is None:
+            raise ValueError("human_model.init_args.future_intensity needs q_levels (an intensity grid)")
+        # a bad grid or future_intensity: ValueError naming it
+        self.model = model if q_levels is None else model.with_intensity_levels(q_levels, future_intensity)
         # no .eval(): the model has no train/eval-dependent layers, and gpytorch constraints share one
         # transform module, so eval() here would put every later Lightning fit "in eval mode"
 

@@ -60,6 +60,7 @@ def predict_log(
     plot_agents: Sequence[str | int] | None = None,
     plot_dir: str | None = None,
     q_levels: list[float] | None = None,
+    future_intensity: str | None = None,
 ) -> dict[str, Any]:
     """Predict every window of ``log`` with the human model checkpoint ``model``; write ``out``.
 
@@ -74,6 +75,7 @@ def predict_log(
         max_gap: the longest gap bridged when resampling (s; default ``2 dt``).
         plot_agents: agent ids to draw (numbers or strings; PNG, into ``plot_dir``, default ``out``'s folder).
         q_levels: run the model over the intensity grid ``q x q_levels`` (``HumanCheckpoint``).
+        future_intensity: with ``q_levels``, ``"levels"`` or ``"fitted"`` (``HumanCheckpoint``).
 
     Returns:
         ``{"out": path, "windows": n, "agents": m, "plots": [...]}``.
@@ -93,7 +95,7 @@ def predict_log(
         rd["columns"] = dict(columns)
     spec = LogSpec(path=str(log), format=format, unit_scale=unit_scale, time_scale=time_scale, reader=rd)
     ((rec, summary),) = load_logs([spec], dt, max_gap=max_gap)
-    human = HumanCheckpoint(model, q_levels=q_levels)
+    human = HumanCheckpoint(model, q_levels=q_levels, future_intensity=future_intensity)
     w = extract_windows(rec, obs_len, horizon, dt, stride=stride, dtype=torch.float64)
     if len(w) == 0:
         raise ValueError(

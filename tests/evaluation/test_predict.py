@@ -104,3 +104,31 @@ def test_q_levels_run_the_checkpoint_over_an_intensity_grid(lab_csv, tmp_path):
     assert not torch.allclose(gm.block_covariance, plain.block_covariance)  # the grid is used
     with pytest.raises(ValueError, match="q_levels must be"):
         HumanCheckpoint(MODEL, q_levels=[0.0, 1.0])
+
+
+def test_future_intensity_of_a_checkpoint_s_grid(lab_csv, tmp_path):
+    """``HumanCheckpoint(q_levels=..., future_intensity="fitted")`` (and ``gsc-predict``) is
+    ``with_intensity_levels(..., "fitted")``; without a grid, or misspelt, it is an error naming it."""
+    from gsc_torch.models import HumanIntentModel
+
+    cols = {"t": "stamp", "agent": "id", "x": "px", "y": "py"}
+    out = tmp_path / "fitted.ndjson"
+    grid = [0.25, 1.0, 4.0, 16.0]
+    predict_log(MODEL, str(lab_csv), out=str(out), unit_scale=0.001, columns=cols, stride=8, q_levels=grid, future_intensity="fitted")
+    recs = read_predictions(out)
+    ((rec, _),) = load_logs([LogSpec(str(lab_csv), unit_scale=0.001, reader={"columns": cols})], 0.4)
+    w = extract_windows(rec, 8, 12, 0.4, stride=8, dtype=torch.float64)
+    ref = HumanIntentModel.from_checkpoint(MODEL).with_intensity_levels(grid, "fitted")
+    assert ref.future_intensity == "fitted"
+    with torch.no_grad():
+        gm = ref.predict(w.obs, horizon=12)
+        own = HumanCheckpoint(MODEL, q_levels=grid).predict(w.obs, horizon=12)
+    i = len(recs) // 2
+    keep = (gm.weights[i] > 0) & torch.isfinite(gm.logits[i])
+    assert np.allclose(recs[i]["means"], gm.loc[i][keep].reshape(-1, 2, 12).transpose(-1, -2).numpy(), atol=1e-12)
+    assert np.allclose(recs[i]["cov"], gm.block_covariance[i][keep].numpy(), atol=1e-12)
+    assert torch.equal(gm.loc, own.loc) and not torch.allclose(gm.block_covariance, own.block_covariance)  # the past alike, the future not
+    with pytest.raises(ValueError, match="future_intensity needs q_levels"):
+        HumanCheckpoint(MODEL, future_intensity="fitted")
+    with pytest.raises(ValueError, match="future_intensity must be"):
+        HumanCheckpoint(MODEL, q_levels=grid, future_intensity="past")

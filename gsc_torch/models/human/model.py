@@ -401,11 +401,15 @@ class HumanIntentModel(nn.Module):
         state = {"level_r": torch.tensor(rs, dtype=self.level_r.dtype, device=self.level_r.device)}
         return self._with_config({"r_levels": rs, "noise_prior": None}, state)  # a prior belongs to its grid
 
-    def with_intensity_levels(self, factors: Sequence[float] | torch.Tensor) -> HumanIntentModel:
+    def with_intensity_levels(self, factors: Sequence[float] | torch.Tensor, future_intensity: str | None = None) -> HumanIntentModel:
         """A copy whose moving GP runs over the intensities ``q x factors`` (``q_levels``; each with
-        every noise level, uniform prior), every fitted value and scene goal kept: the same
-        caveat as :meth:`with_noise_levels` (``benchmarks/noise_robustness.py --q-levels``)."""
-        return self._with_config({"q_levels": [float(f) for f in factors]}, {})
+        every noise level, uniform prior) and, if given, with ``future_intensity``, every fitted
+        value and scene goal kept: the same caveat as :meth:`with_noise_levels`
+        (``benchmarks/noise_robustness.py --q-levels``)."""
+        changes: dict[str, Any] = {"q_levels": [float(f) for f in factors]}
+        if future_intensity is not None:
+            changes["future_intensity"] = future_intensity
+        return self._with_config(changes, {})
 
     def with_noise_prior(self, weights: Sequence[float] | torch.Tensor | None) -> HumanIntentModel:
         """A copy with the prior ``weights`` over the noise levels (``noise_prior``; ``None``:
