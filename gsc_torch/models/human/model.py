@@ -199,8 +199,9 @@ class HumanIntentModel(nn.Module):
             variance ``q`` describes: with one ``q`` the prefix's evidence moves to the noise
             levels and the mean lags; ``benchmarks/noise_robustness.py --speeds``), at the cost
             of one conditioning per level. Meant for a model fitted with one intensity and
-            used on faster recordings (:meth:`with_intensity_levels`): fitted under the grid,
-            the ETH/UCY models' regions came out far too wide (the model card, "Speed").
+            used on faster recordings (:meth:`with_intensity_levels`): fitted under the grid
+            with each level's own future, the ETH/UCY models' regions came out far too wide
+            (the model card, "Speed"); with ``future_intensity="fitted"`` they did not.
         future_intensity: the intensity after the last observation. ``"levels"`` (the default):
             each level's own ``q x f``, the track keeps the roughness its prefix showed (what
             faster movers need). ``"fitted"``: the fitted ``q`` for every level, the grid then
