@@ -33,7 +33,13 @@ prefix (the earlier ones missing, NaN rows), after the noise and the corruptions
 sensor's other tracks (``HumanIntentModel.noise_posterior`` averaged over full prefixes, then
 ``with_noise_prior``), cross-fitted by track: the windows of every other track (in the order of
 first appearance) give the prior of the rest, and the reverse, so no window's prior reads a
-position of its own track.
+position of its own track. Some of those tracks were recorded after the predicted window; a
+running tracker has only the ones before it: ``--causal-prior`` adds the same checkpoint with the
+prior each window would have had online. Each recording's windows are cut by time into
+``--chunks`` equal-count chunks; a chunk's prior pools the full prefixes of the recording's
+windows whose last point came before the chunk's first (the first chunk, which has none, keeps
+the uniform prior: the cold start). Earlier windows of a window's own track are among them (a
+tracker has seen those points too; a window is a new track only in the ``--prefix`` setting).
 
 Usage::
 
@@ -122,6 +128,27 @@ def pooled_prior_scores(model, calib: torch.Tensor, obs: torch.Tensor, fut: torc
     return {k: torch.cat(v) for k, v in out.items()}
 
 
+def causal_prior_scores(
+    model, calib: torch.Tensor, obs: torch.Tensor, fut: torch.Tensor, t0: torch.Tensor, recording: torch.Tensor, chunks: int
+) -> dict:
+    """Per-window scores of ``model`` with the noise prior a running tracker would have had: per
+    recording, ``chunks`` chunks by time, each with the prior pooled from the full prefixes
+    ``calib`` of the windows whose last point ``t0`` came before the chunk's first (none: uniform)."""
+    from bench_intent import evaluate
+
+    post = model.noise_posterior(calib)  # N x J_r, every window once
+    out: dict[str, list[torch.Tensor]] = {}
+    for r in recording.unique():
+        idx = (recording == r).nonzero().squeeze(-1)
+        idx = idx[torch.argsort(t0[idx], stable=True)]
+        for part in torch.tensor_split(idx, min(chunks, idx.numel())):
+            seen = (recording == r) & (t0 < t0[part[0]])
+            m = model.with_noise_prior(post[seen].mean(0)) if bool(seen.any()) else model
+            for k, v in evaluate(m, obs[part], fut[part]).items():
+                out.setdefault(k, []).append(v)
+    return {k: torch.cat(v) for k, v in out.items()}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = scene_parser(__doc__)
     p.add_argument("--sigmas", nargs="+", type=float, default=[0.0, 0.05, 0.1, 0.2, 0.3], help="noise sd per coordinate (m)")
@@ -141,10 +168,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--prefix", type=int, default=None, help="keep only the last N observed points of each prefix")
     p.add_argument("--pooled-prior", action="store_true", help="also the model with a noise prior pooled from other tracks")
+    p.add_argument("--causal-prior", action="store_true", help="also the model with the noise prior pooled from earlier windows")
+    p.add_argument("--chunks", type=int, default=10, help="--causal-prior: time chunks per recording (each with its own prior)")
     p.add_argument("--seed", type=int, default=1)
     args = p.parse_args(argv)
     if args.prefix is not None and args.prefix < 2:
         p.error("--prefix must be >= 2 (a velocity needs two points)")
+    if args.chunks < 1:
+        p.error("--chunks must be >= 1")
     if any(not s > 0 for s in args.speeds):
         p.error("--speeds must be positive")
     if not (0.0 <= args.drop < 1.0 and 0.0 <= args.outliers <= 1.0 and args.outlier_sd >= 0.0):
@@ -163,6 +194,7 @@ def main(argv: list[str] | None = None) -> int:
     rows: dict[tuple[float, float, str], list[dict[str, float]]] = {}
     names = ["model"] + (["model, levels <= max"] if args.max_level is not None else [])
     names += (["model, q grid"] if args.q_levels is not None else []) + (["model, pooled prior"] if args.pooled_prior else [])
+    names += ["model, causal prior"] if args.causal_prior else []
     names += ["Kalman filter", "const. velocity"]
     cols = (("ade", "ADE", 7), ("fde", "FDE", 7), ("min_ade", "minADE", 8), ("min_fde", "minFDE", 8), ("nll", "NLL/st", 8))
     cov = (("ml_cov39", "ML39", 6), ("ml_cov86", "ML86", 6), ("mix_cov39", "mix39", 7), ("mix_cov86", "mix86", 7))
@@ -204,6 +236,9 @@ def main(argv: list[str] | None = None) -> int:
                         scores = constant_velocity_scores(obs, fut)
                     elif name == "model, pooled prior":
                         scores = pooled_prior_scores(model, calib, obs, fut, halves)
+                    elif name == "model, causal prior":
+                        assert dm.test.t0 is not None and dm.test.recording is not None
+                        scores = causal_prior_scores(model, calib, obs, fut, dm.test.t0, dm.test.recording, args.chunks)
                     else:
                         scores = evaluate(beliefs[name], obs, fut)
                     s = summarise_scores(scores)
@@ -233,6 +268,11 @@ def main(argv: list[str] | None = None) -> int:
         )
     if args.pooled_prior:
         print("model, pooled prior: the same checkpoint with its noise levels' prior pooled from the other tracks' full prefixes")
+    if args.causal_prior:
+        print(
+            f"model, causal prior: the prior pooled from the windows seen before ({args.chunks} time chunks per recording; "
+            "the first chunk uniform)"
+        )
     print(head)
     print("-" * len(head))
     print("\n".join(out))

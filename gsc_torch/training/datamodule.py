@@ -29,7 +29,7 @@ from __future__ import annotations
 import fnmatch
 import math
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import lightning.pytorch as pl
@@ -84,6 +84,11 @@ class WindowSet:
         track_end: ``(N x 2)`` where each window's track ends (NaN if unknown).
         scene: ``(N,)`` int64 index into :attr:`scenes`.
         scenes: scene names.
+        t0: ``(N,)`` float64 time of each window's last observed point (s, the recording's clock;
+            ``None`` for synthetic windows).
+        recording: ``(N,)`` int64 index of each window's recording into :attr:`recordings`
+            (times compare only within one recording).
+        recordings: recording names.
     """
 
     obs: torch.Tensor
@@ -91,12 +96,17 @@ class WindowSet:
     track_end: torch.Tensor
     scene: torch.Tensor
     scenes: list[str]
+    t0: torch.Tensor | None = None
+    recording: torch.Tensor | None = None
+    recordings: list[str] = field(default_factory=list)
 
     def __len__(self) -> int:
         return int(self.obs.shape[0])
 
     def subset(self, index: torch.Tensor | slice) -> "WindowSet":
-        return WindowSet(self.obs[index], self.fut[index], self.track_end[index], self.scene[index], self.scenes)
+        t0 = None if self.t0 is None else self.t0[index]
+        rec = None if self.recording is None else self.recording[index]
+        return WindowSet(self.obs[index], self.fut[index], self.track_end[index], self.scene[index], self.scenes, t0, rec, self.recordings)
 
 
 SPLITS = ("leave_one_out", "lists", "time")
@@ -305,19 +315,34 @@ class TrajectoryDataModule(pl.LightningDataModule):
         ends = torch.tensor(
             [recs[r].tracks[a].xy[-1].tolist() for a, r in zip(wins.agent_ids, wins.recordings)], dtype=torch.float64
         ).reshape(-1, 2)
+        names = list(dict.fromkeys(wins.recordings))
+        rec = torch.tensor([names.index(r) for r in wins.recordings], dtype=torch.long)
         return WindowSet(
-            wins.obs.to(torch.float64), wins.fut.to(torch.float64), ends, torch.full((len(wins),), group, dtype=torch.long), groups
+            wins.obs.to(torch.float64),
+            wins.fut.to(torch.float64),
+            ends,
+            torch.full((len(wins),), group, dtype=torch.long),
+            groups,
+            wins.t0.to(torch.float64),
+            rec,
+            names,
         )
 
     @staticmethod
     def _cat(parts: list[WindowSet]) -> WindowSet:
         names = [p.scenes[0] for p in parts]
+        timed = all(p.t0 is not None and p.recording is not None for p in parts)
+        recordings: list[str] = [r for p in parts for r in p.recordings] if timed else []
+        offsets = [sum(len(q.recordings) for q in parts[:i]) for i in range(len(parts))]
         return WindowSet(
             torch.cat([p.obs for p in parts]),
             torch.cat([p.fut for p in parts]),
             torch.cat([p.track_end for p in parts]),
             torch.cat([torch.full((len(p),), i, dtype=torch.long) for i, p in enumerate(parts)]),
             names,
+            torch.cat([p.t0 for p in parts if p.t0 is not None]) if timed else None,
+            torch.cat([p.recording + o for p, o in zip(parts, offsets) if p.recording is not None]) if timed else None,
+            recordings,
         )
 
     @staticmethod

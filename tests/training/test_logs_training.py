@@ -248,3 +248,32 @@ def test_the_robot_belief_trains_on_logs_too_and_never_sees_the_test_part(lab_lo
     ck = read_robot_checkpoint(out)
     assert ck["meta"]["train_scenes"] == ["day0", "day1"] and ck["meta"]["test_scenes"] == ["day2"]
     assert all(v > 0 for v in ck["fitted"].values())
+
+
+def test_window_sets_know_their_recording_and_time(lab_logs):
+    """``WindowSet.t0`` / ``recording``: each window's last observed time and its recording, carried
+    through the concatenation of the split's recordings and through ``subset`` (a running tracker's
+    order: ``benchmarks/noise_robustness.py --causal-prior``)."""
+    from gsc_torch.data.logs import load_logs
+
+    spec = LogSpec(path=str(lab_logs / "*.csv"))
+    dm = TrajectoryDataModule(logs=[spec], test_logs=["day1"], horizon=6)
+    dm.setup()
+    per = {r["name"]: r["windows"] for r in dm.recordings}
+    tr = dm.train
+    assert tr.t0 is not None and tr.recording is not None and tr.t0.dtype == torch.float64
+    assert sorted(tr.recordings) == ["day0", "day2"]
+    counts = torch.bincount(tr.recording, minlength=len(tr.recordings)).tolist()
+    assert {n: c for n, c in zip(tr.recordings, counts)} == {"day0": per["day0"], "day2": per["day2"]}
+    recs = {rec.name: rec for rec, _ in load_logs([spec], dm.dt)}
+    for i in range(0, len(tr), 37):  # the last observed point is a sample of the window's recording at t0
+        rec = recs[tr.recordings[int(tr.recording[i])]]
+        found = False
+        for tk in rec.tracks.values():
+            k = np.flatnonzero(np.abs(np.asarray(tk.t, dtype=np.float64) - float(tr.t0[i])) < 1e-6)
+            found |= bool(k.size) and np.allclose(np.asarray(tk.xy, dtype=np.float64)[k[0]], tr.obs[i, -1].numpy(), atol=1e-6)
+        assert found, i
+    sub = tr.subset(torch.tensor([3, 1]))
+    assert sub.t0 is not None and sub.recording is not None
+    assert torch.equal(sub.t0, tr.t0[[3, 1]]) and torch.equal(sub.recording, tr.recording[[3, 1]]) and sub.recordings == tr.recordings
+    assert dm.test is not None and dm.test.recordings == ["day1"] and bool((dm.test.recording == 0).all())
