@@ -4,6 +4,7 @@ masked path; either way the float32 mixtures equal batch prediction of the same 
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
@@ -93,3 +94,51 @@ def test_kept_covariances_in_place_path_equals_the_differentiable_one() -> None:
                     beta = kick[k, 0] + kick[k, 1] * base.frame.speed[b] ** 2
                     want = g_k[k] * base.cov[b] + beta * torch.outer(tau, tau)
                 torch.testing.assert_close(fast[b, j], want, rtol=1e-12, atol=1e-15)
+
+
+def test_the_tracker_learns_the_sensor_s_noise_prior() -> None:
+    """``learn_noise_prior``: agents walking with 1 cm measurement noise; every ``prior_every`` steps
+    the full windows add their level posteriors to the prior, each update predicts as
+    ``model.with_noise_prior(tracker.noise_prior)`` bit for bit, the prior finds the sensor's noise,
+    and an agent that has just appeared (two points) is predicted closer to its path than under the
+    uniform prior. Off by default: the model itself."""
+    from gsc_torch.models import integrated_wiener_covariance
+
+    model = HumanIntentModel.from_checkpoint(SHIPPED)
+    B, steps = 40, 30
+    t = torch.arange(steps + 12, dtype=torch.float64) * model.dt
+    K = integrated_wiener_covariance(t, t, 0.05, 0.0, 1.0, t[0]) + 1e-9 * torch.eye(steps + 12, dtype=torch.float64)
+    g = torch.Generator().manual_seed(7)
+    clean = torch.linalg.cholesky(K) @ torch.randn(B, steps + 12, 2, generator=g, dtype=torch.float64)
+    noisy = clean + 0.01 * torch.randn(clean.shape, generator=g, dtype=torch.float64)
+    walk, new = noisy[:32, :steps], noisy[32:, :steps].clone()  # eight more agents: seen at two points only
+    new[:, : steps - 2] = float("nan")
+    B = 32
+    learner = HumanIntentTracker(model, num_agents=B, learn_noise_prior=True, prior_every=5, dtype=torch.float64)
+    plain = HumanIntentTracker(model, num_agents=B, dtype=torch.float64)
+    assert learner.noise_prior is None and plain.noise_prior is None
+    W = model.obs_len
+    for step in range(steps):
+        gm, ref_plain = learner.update(walk[:, step]), plain.update(walk[:, step])
+        window = walk[:, max(0, step + 1 - W) : step + 1]
+        obs = torch.cat([torch.full((B, W - window.shape[1], 2), float("nan"), dtype=torch.float64), window], 1)
+        ref = model if learner.noise_prior is None else model.with_noise_prior(learner.noise_prior)
+        expect = ref.predict(obs)
+        assert torch.equal(gm.loc, expect.loc) and torch.equal(gm.block_covariance, expect.block_covariance), step
+        assert torch.equal(ref_plain.loc, model.predict(obs).loc)
+        if step + 1 < 5 * math.ceil(W / 5):
+            assert learner.noise_prior is None  # no full window pooled yet
+    prior = learner.noise_prior
+    assert prior is not None and learner.pooled_windows > 0
+    r = torch.tensor(model.r_levels, dtype=torch.float64)
+    assert float(r[prior.argmax()]) == 1e-4 and float(prior[r >= 4e-3].sum()) < 0.05, prior  # the sensor's sd 1 cm
+    fut = clean[32:, steps:]
+    ade = lambda m: float((m.base(new[:, -W:], 12).mean - fut).norm(dim=-1).mean())  # noqa: E731
+    with torch.no_grad():
+        assert ade(learner.model) < 0.96 * ade(model), (ade(learner.model), ade(model))
+    learner.reset()
+    assert learner.noise_prior is not None  # the sensor's, kept
+    learner.reset_noise_prior()
+    assert learner.noise_prior is None and learner.model is model
+    with pytest.raises(ValueError, match="prior_every"):
+        HumanIntentTracker(model, prior_every=0)

@@ -419,6 +419,15 @@ class HumanIntentModel(nn.Module):
         w = None if weights is None else [float(x) for x in torch.as_tensor(weights, dtype=torch.float64).reshape(-1)]
         return self._with_config({"noise_prior": w}, {})
 
+    def _set_noise_prior(self, weights: torch.Tensor) -> None:
+        """Set ``noise_prior`` in place, as the constructor does (for the tracker's learned prior on
+        its own copy; the cached solves do not depend on it)."""
+        prior = [float(x) for x in weights.reshape(-1)]
+        if len(prior) != len(self.r_levels) or any(not (x > 0 and math.isfinite(x)) for x in prior):
+            raise ValueError(f"noise_prior must hold one positive finite weight per noise level ({len(self.r_levels)}), got {prior}")
+        self.noise_prior = [x / math.fsum(prior) for x in prior]
+        self.noise_log_prior = torch.tensor(self.noise_prior, dtype=torch.float64, device=self.level_r.device).log()
+
     def noise_posterior(self, obs: torch.Tensor) -> torch.Tensor:
         """``(B x J_r)`` each prefix's posterior over the noise levels (the intensities marginalised)
         under this model's prior. Averaged over a recording's prefixes (long ones: they tell the

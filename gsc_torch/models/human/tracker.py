@@ -29,6 +29,15 @@ class HumanIntentTracker:
         horizon: ``T`` (default ``model.horizon``).
         goals, goal_prior, scene: as in :meth:`HumanIntentModel.predict`.
         dtype: dtype of the returned mixtures.
+        learn_noise_prior: learn the sensor's prior over the noise levels from the tracks seen so
+            far (``HumanIntentModel(noise_prior=...)``): every ``prior_every`` updates the fully
+            observed windows add their posterior over the levels (under ``model``'s own prior) to
+            a running average, and the predictions use it (:attr:`noise_prior`). A new track, seen
+            at two points, then inherits the sensor's noise instead of the uniform prior
+            (``benchmarks/noise_robustness.py --causal-prior``). Each update predicts exactly as
+            ``model.with_noise_prior(tracker.noise_prior)`` would (``model`` itself until the
+            first full window).
+        prior_every: updates between two contributions to the learned prior.
     """
 
     def __init__(
@@ -41,10 +50,19 @@ class HumanIntentTracker:
         goal_prior: torch.Tensor | None = None,
         scene: str | None = None,
         dtype: torch.dtype = torch.float32,
+        learn_noise_prior: bool = False,
+        prior_every: int = 10,
     ) -> None:
         if num_agents < 1:
             raise ValueError(f"num_agents must be >= 1, got {num_agents}")
+        if prior_every < 1:
+            raise ValueError(f"prior_every must be >= 1, got {prior_every}")
+        #: the model the tracker was built with; :attr:`model` predicts (it carries the learned prior)
+        self.base_model = model
         self.model = model
+        self.learn_noise_prior, self.prior_every = bool(learn_noise_prior), int(prior_every)
+        self._posterior_sum: torch.Tensor | None = None  # J_r, the summed posteriors of the windows pooled
+        self._pooled = 0
         self.window = model.obs_len if window is None else int(window)
         self.horizon = model.horizon if horizon is None else int(horizon)
         if self.window < 1 or self.horizon < 1:
@@ -56,9 +74,38 @@ class HumanIntentTracker:
         self.steps = 0
 
     def reset(self) -> None:
-        """Forget every agent's history."""
+        """Forget every agent's history (a learned noise prior, the sensor's, is kept: :meth:`reset_noise_prior`)."""
         self.buffer.fill_(float("nan"))
         self.steps = 0
+
+    def reset_noise_prior(self) -> None:
+        """Forget the learned noise prior (predict with the model's own prior again)."""
+        self._posterior_sum, self._pooled, self.model = None, 0, self.base_model
+
+    @property
+    def noise_prior(self) -> torch.Tensor | None:
+        """``(J_r,)`` the learned prior over the noise levels (``None`` until a full window was pooled)."""
+        return None if self._posterior_sum is None else (self._posterior_sum / self._pooled).clamp_min(torch.finfo(torch.float64).tiny)
+
+    @property
+    def pooled_windows(self) -> int:
+        """How many windows the learned noise prior pools."""
+        return self._pooled
+
+    def _pool(self) -> None:
+        full = ~torch.isnan(self.buffer).any(-1).any(-1)
+        if not bool(full.any()):
+            return
+        post = self.base_model.noise_posterior(self.buffer[full])  # under the model's own prior, not the learned one
+        total = post.sum(0)
+        self._posterior_sum = total if self._posterior_sum is None else self._posterior_sum + total
+        self._pooled += int(full.sum())
+        # a level no window supports would have weight 0 (an exact underflow); a prior weight must be positive
+        prior = (self._posterior_sum / self._pooled).clamp_min(torch.finfo(torch.float64).tiny)
+        if self.model is self.base_model:
+            self.model = self.base_model.with_noise_prior(prior)  # the tracker's own copy
+        else:
+            self.model._set_noise_prior(prior)
 
     @torch.no_grad()
     def update(self, xy: torch.Tensor) -> GaussianMixture:
@@ -75,6 +122,8 @@ class HumanIntentTracker:
             raise ValueError(f"xy contains inf for agent {int(torch.isinf(xy).any(-1).nonzero()[0, 0])}; use NaN for no measurement")
         self.buffer = torch.cat([self.buffer[:, 1:], xy[:, None]], 1)
         self.steps += 1
+        if self.learn_noise_prior and self.steps % self.prior_every == 0:
+            self._pool()
         return self.model.predict(
             self.buffer.to(self.dtype), self.horizon, self.goals, goal_prior=self.goal_prior, scene=self.scene, validate_args=False
         )
