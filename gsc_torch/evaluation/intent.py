@@ -263,10 +263,17 @@ class HumanCheckpoint(nn.Module):
         future_intensity: with ``q_levels``, the intensity after the last observation
             (``HumanIntentModel(future_intensity=...)``: ``"levels"`` or ``"fitted"``; default: the
             checkpoint's).
+        noise_prior: prior weights over the checkpoint's noise levels, one per level
+            (``HumanIntentModel.with_noise_prior``: your sensor's, e.g. the average of
+            ``noise_posterior`` over a calibration log's full prefixes; default: the checkpoint's).
     """
 
     def __init__(
-        self, path: str = "checkpoints/human_eth_ucy.pt", q_levels: list[float] | None = None, future_intensity: str | None = None
+        self,
+        path: str = "checkpoints/human_eth_ucy.pt",
+        q_levels: list[float] | None = None,
+        future_intensity: str | None = None,
+        noise_prior: list[float] | None = None,
     ) -> None:
         super().__init__()
         from ..models.human import HumanIntentModel  # the learned model layer (gpytorch)
@@ -280,6 +287,8 @@ class HumanCheckpoint(nn.Module):
             raise ValueError("human_model.init_args.future_intensity needs q_levels (an intensity grid)")
         # a bad grid or future_intensity: ValueError naming it
         self.model = model if q_levels is None else model.with_intensity_levels(q_levels, future_intensity)
+        if noise_prior is not None:  # a wrong count or a non-positive weight: ValueError naming noise_prior
+            self.model = self.model.with_noise_prior(noise_prior)
         # no .eval(): the model has no train/eval-dependent layers, and gpytorch constraints share one
         # transform module, so eval() here would put every later Lightning fit "in eval mode"
 

@@ -61,6 +61,7 @@ def predict_log(
     plot_dir: str | None = None,
     q_levels: list[float] | None = None,
     future_intensity: str | None = None,
+    noise_prior: list[float] | str | None = None,
 ) -> dict[str, Any]:
     """Predict every window of ``log`` with the human model checkpoint ``model``; write ``out``.
 
@@ -76,6 +77,10 @@ def predict_log(
         plot_agents: agent ids to draw (numbers or strings; PNG, into ``plot_dir``, default ``out``'s folder).
         q_levels: run the model over the intensity grid ``q x q_levels`` (``HumanCheckpoint``).
         future_intensity: with ``q_levels``, ``"levels"`` or ``"fitted"`` (``HumanCheckpoint``).
+        noise_prior: prior weights over the model's noise levels (``HumanCheckpoint``), or
+            ``"pooled"``: the sensor's prior estimated from this log, the average posterior over
+            the levels of its windows' prefixes (every window, its own included, informs every
+            prediction: an offline estimate; the result's ``noise_prior`` holds it).
 
     Returns:
         ``{"out": path, "windows": n, "agents": m, "plots": [...]}``.
@@ -95,13 +100,21 @@ def predict_log(
         rd["columns"] = dict(columns)
     spec = LogSpec(path=str(log), format=format, unit_scale=unit_scale, time_scale=time_scale, reader=rd)
     ((rec, summary),) = load_logs([spec], dt, max_gap=max_gap)
-    human = HumanCheckpoint(model, q_levels=q_levels, future_intensity=future_intensity)
+    pooled = isinstance(noise_prior, str)
+    if pooled and noise_prior != "pooled":
+        raise ValueError(f"noise_prior must be a list of weights (one per noise level) or 'pooled', got {noise_prior!r}")
+    given = None if pooled or noise_prior is None else [float(x) for x in noise_prior]
+    human = HumanCheckpoint(model, q_levels=q_levels, future_intensity=future_intensity, noise_prior=given)
     w = extract_windows(rec, obs_len, horizon, dt, stride=stride, dtype=torch.float64)
     if len(w) == 0:
         raise ValueError(
             f"{log}: no window of {obs_len} + {horizon} points at dt = {dt} s ({summary.tracks_out} tracks after resampling, "
             f"{summary.gaps_split} gaps split): the tracks are too short or too gappy"
         )
+    if pooled:
+        with torch.no_grad():
+            post = torch.cat([human.model.noise_posterior(w.obs[i : i + 8192]) for i in range(0, len(w), 8192)])
+        human.model = human.model.with_noise_prior(post.mean(0).clamp_min(torch.finfo(torch.float64).tiny))
     lines = []
     with torch.no_grad():
         for i0 in range(0, len(w), 2048):
@@ -145,7 +158,8 @@ def predict_log(
                     f"--plot_agents: agent {agent!r} has no window in {log} (agents: {sorted({r['agent'] for r in recs})[:10]} ...)"
                 )
             plots.append(str(_plot(mine[len(mine) // 2], folder / f"agent_{agent}.png")))
-    return {"out": str(path), "windows": len(lines), "agents": len(set(w.agent_ids)), "plots": plots}
+    prior = human.model.noise_prior
+    return {"out": str(path), "windows": len(lines), "agents": len(set(w.agent_ids)), "plots": plots, "noise_prior": prior}
 
 
 def read_predictions(path: str | Path) -> list[dict[str, Any]]:
@@ -219,6 +233,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(
         f"gsc-predict: {res['windows']} windows of {res['agents']} agents -> {res['out']}"
         + (f"; plots: {', '.join(res['plots'])}" if res["plots"] else "")
+        + (f"; noise prior {[round(x, 4) for x in res['noise_prior']]}" if res["noise_prior"] is not None else "")
     )
     return 0
 

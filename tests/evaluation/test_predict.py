@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -132,3 +133,58 @@ def test_future_intensity_of_a_checkpoint_s_grid(lab_csv, tmp_path):
         HumanCheckpoint(MODEL, future_intensity="fitted")
     with pytest.raises(ValueError, match="future_intensity must be"):
         HumanCheckpoint(MODEL, q_levels=grid, future_intensity="past")
+
+
+def test_noise_prior_given_or_pooled_from_the_log(lab_csv, tmp_path, capsys):
+    """``noise_prior``: given weights are ``with_noise_prior``'s; ``"pooled"`` estimates the sensor's
+    prior from the log's own windows (the average level posterior) and predicts with it; a bad value
+    is an error naming it."""
+    from gsc_torch.models import HumanIntentModel
+
+    cols = {"t": "stamp", "agent": "id", "x": "px", "y": "py"}
+    ((rec, _),) = load_logs([LogSpec(str(lab_csv), unit_scale=0.001, reader={"columns": cols})], 0.4)
+    w = extract_windows(rec, 8, 12, 0.4, stride=8, dtype=torch.float64)
+    base = HumanIntentModel.from_checkpoint(MODEL)
+    out = tmp_path / "pooled.ndjson"
+    res = predict_log(MODEL, str(lab_csv), out=str(out), unit_scale=0.001, columns=cols, stride=8, noise_prior="pooled")
+    with torch.no_grad():
+        expect = base.noise_posterior(w.obs).mean(0)
+    got = torch.tensor(res["noise_prior"], dtype=torch.float64)
+    torch.testing.assert_close(got, expect / expect.sum(), rtol=1e-12, atol=1e-15)
+    recs = read_predictions(out)
+    with torch.no_grad():
+        gm = base.with_noise_prior(res["noise_prior"]).predict(w.obs, horizon=12)
+        plain = base.predict(w.obs, horizon=12)
+    i = len(recs) // 2
+    keep = (gm.weights[i] > 0) & torch.isfinite(gm.logits[i])
+    assert np.allclose(recs[i]["cov"], gm.block_covariance[i][keep].numpy(), atol=1e-12)
+    assert not torch.allclose(gm.block_covariance, plain.block_covariance)  # the prior is used
+    given = [1.0] + [0.1] * (len(base.r_levels) - 1)
+    res2 = predict_log(MODEL, str(lab_csv), out=str(tmp_path / "given.ndjson"), unit_scale=0.001, columns=cols, stride=8, noise_prior=given)
+    assert res2["noise_prior"] == base.with_noise_prior(given).noise_prior
+    with pytest.raises(ValueError, match="or 'pooled'"):
+        predict_log(MODEL, str(lab_csv), out=str(tmp_path / "x.ndjson"), unit_scale=0.001, columns=cols, noise_prior="pool")
+    with pytest.raises(ValueError, match="noise_prior must hold one positive"):
+        HumanCheckpoint(MODEL, noise_prior=[1.0, 2.0])
+    assert (
+        main(
+            [
+                "--model",
+                MODEL,
+                "--log",
+                str(lab_csv),
+                "--out",
+                str(tmp_path / "cli.ndjson"),
+                "--unit_scale",
+                "0.001",
+                "--columns",
+                json.dumps(cols),
+                "--stride",
+                "8",
+                "--noise_prior",
+                "pooled",
+            ]
+        )
+        == 0
+    )
+    assert "noise prior [" in capsys.readouterr().out
