@@ -83,7 +83,9 @@ def predict_log(
             prediction: an offline estimate; the result's ``noise_prior`` holds it).
 
     Returns:
-        ``{"out": path, "windows": n, "agents": m, "plots": [...]}``.
+        ``{"out": path, "windows": n, "agents": m, "plots": [...], "noise_prior": weights}``
+        (``noise_prior``: the prior over the noise levels the model predicted with, ``None`` if
+        uniform).
     """
     from ..data import extract_windows
     from ..data.logs import LogSpec, load_logs
