@@ -166,25 +166,7 @@ def test_noise_prior_given_or_pooled_from_the_log(lab_csv, tmp_path, capsys):
         predict_log(MODEL, str(lab_csv), out=str(tmp_path / "x.ndjson"), unit_scale=0.001, columns=cols, noise_prior="pool")
     with pytest.raises(ValueError, match="noise_prior must hold one positive"):
         HumanCheckpoint(MODEL, noise_prior=[1.0, 2.0])
-    assert (
-        main(
-            [
-                "--model",
-                MODEL,
-                "--log",
-                str(lab_csv),
-                "--out",
-                str(tmp_path / "cli.ndjson"),
-                "--unit_scale",
-                "0.001",
-                "--columns",
-                json.dumps(cols),
-                "--stride",
-                "8",
-                "--noise_prior",
-                "pooled",
-            ]
-        )
-        == 0
-    )
+    args = ["--model", MODEL, "--log", str(lab_csv), "--out", str(tmp_path / "cli.ndjson"), "--unit_scale", "0.001"]
+    args += ["--columns", json.dumps(cols), "--stride", "8", "--noise_prior", "pooled"]
+    assert main(args) == 0
     assert "noise prior [" in capsys.readouterr().out
