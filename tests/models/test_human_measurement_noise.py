@@ -1,6 +1,6 @@
 """A shipped human model on a held-out ETH/UCY scene unlike its training recordings (real data).
 
-``benchmarks/noise_robustness.py`` prints the full tables; these check two headlines on zara1 end
+``benchmarks/noise_robustness.py`` prints the full tables; these check its headlines on zara1 end
 to end:
 
 * measured by a noisy tracker (the ETH/UCY annotations carry millimetres to a few centimetres of
@@ -12,7 +12,11 @@ to end:
   path shapes at twice the speed): the shipped model's mean lags and its regions are too narrow,
   and the same checkpoint over the intensity grid ``q x {1, 4, 16}``
   (``HumanIntentModel.with_intensity_levels``, nothing refitted) is near nominal and more
-  accurate; at the recorded speed the grid changes ADE by little.
+  accurate; at the recorded speed the grid changes ADE by little;
+* the same grid with the future at the fitted intensity (``future_intensity="fitted"``) at the
+  recorded speed: a better mean and likelihood than the shipped model;
+* a track seen at two points, with the sensor's noise prior pooled from the windows recorded
+  before it: closer to its future than under the uniform prior.
 """
 
 from __future__ import annotations
@@ -74,3 +78,46 @@ def test_the_intensity_grid_keeps_a_fitted_model_calibrated_at_twice_the_speed()
     assert g2["ade"] < 0.92 * s2["ade"], (s2, g2)
     # at the recorded speed: ADE 0.453 and 0.439 m
     assert abs(scores["grid", 1.0]["ade"] - scores["shipped", 1.0]["ade"]) < 0.05 * scores["shipped", 1.0]["ade"], scores
+
+
+def test_the_grid_with_the_fitted_future_improves_the_mean_and_the_likelihood() -> None:
+    """``with_intensity_levels([1/4, 1, 4, 16], "fitted")`` on the shipped checkpoint at the recorded
+    speed: the grid's mean and a future at the fitted intensity beat the shipped model in ADE and
+    NLL; the same grid with each level's own future is the ablation, worse in NLL than either."""
+    obs, fut, model = _held_out()
+    scores = {}
+    for name, future in (("fitted", "fitted"), ("levels", "levels")):
+        m = model.with_intensity_levels([0.25, 1.0, 4.0, 16.0], future)
+        with torch.no_grad():
+            scores[name] = summarise_scores(trajectory_scores(m.predict(obs, fut.shape[1]), fut, mixture_levels=False))
+    with torch.no_grad():
+        scores["shipped"] = summarise_scores(trajectory_scores(model.predict(obs, fut.shape[1]), fut, mixture_levels=False))
+    # measured (benchmarks/noise_robustness.py --scenes zara1 --sigmas 0 --q-levels 0.25 1 4 16 --future-intensity fitted):
+    # ADE 0.439 against 0.453 m; NLL/step -4.22 fitted, -4.14 shipped, -3.84 with each level's own future
+    assert scores["fitted"]["ade"] < 0.98 * scores["shipped"]["ade"], scores
+    assert scores["fitted"]["nll"] < scores["shipped"]["nll"] < scores["levels"]["nll"], scores
+
+
+def test_a_noise_prior_from_earlier_windows_helps_a_new_track() -> None:
+    """The sensor's prior pooled from the windows recorded before (``WindowSet.t0``, as a running
+    tracker has them) predicts two-point prefixes of the later windows better than the uniform prior."""
+    from gsc_torch.training import TrajectoryDataModule
+
+    dm = TrajectoryDataModule(test_scene="zara1")
+    dm.setup("fit")
+    test = dm.test
+    assert test is not None and test.t0 is not None and test.recording is not None
+    model = HumanIntentModel.from_checkpoint(CHECKPOINT)
+    cut = test.t0.median()
+    before, after = test.t0 < cut, test.t0 >= cut
+    prior = model.noise_posterior(test.obs[before]).mean(0)
+    obs = test.obs[after].clone()
+    obs[:, :-2] = float("nan")  # new tracks: two points
+    fut = test.fut[after]
+    ade = {}
+    for name, m in (("uniform", model), ("earlier", model.with_noise_prior(prior))):
+        with torch.no_grad():
+            ade[name] = summarise_scores(trajectory_scores(m.predict(obs, fut.shape[1]), fut, mixture_levels=False))["ade"]
+    # measured: ADE 0.430 against 0.538 m (with 10 time chunks, the first uniform, over every window:
+    # 0.447 against 0.543, benchmarks/noise_robustness.py --scenes zara1 --sigmas 0 --prefix 2 --causal-prior)
+    assert ade["earlier"] < 0.9 * ade["uniform"], ade
