@@ -115,17 +115,23 @@ def person_halves(track_end: torch.Tensor) -> torch.Tensor:
     return torch.tensor([order[k] % 2 == 0 for k in keys])
 
 
-def pooled_prior_scores(model, calib: torch.Tensor, obs: torch.Tensor, fut: torch.Tensor, halves: torch.Tensor) -> dict:
-    """Per-window scores of ``model`` with a noise prior pooled from the other half's full prefixes
-    ``calib`` (cross-fitted: each half's prior from the other half's tracks)."""
+def scores_by_part(parts, obs: torch.Tensor, fut: torch.Tensor) -> dict:
+    """Per-window scores of the windows ``index`` with ``model`` for each ``(model, index)`` of ``parts``,
+    concatenated (in the parts' order)."""
     from bench_intent import evaluate
 
     out: dict[str, list[torch.Tensor]] = {}
-    for h in (halves, ~halves):
-        prior = model.noise_posterior(calib[~h]).mean(0)
-        for k, v in evaluate(model.with_noise_prior(prior), obs[h], fut[h]).items():
+    for model, index in parts:
+        for k, v in evaluate(model, obs[index], fut[index]).items():
             out.setdefault(k, []).append(v)
     return {k: torch.cat(v) for k, v in out.items()}
+
+
+def pooled_prior_scores(model, calib: torch.Tensor, obs: torch.Tensor, fut: torch.Tensor, halves: torch.Tensor) -> dict:
+    """Per-window scores of ``model`` with a noise prior pooled from the other half's full prefixes
+    ``calib`` (cross-fitted: each half's prior from the other half's tracks)."""
+    parts = [(model.with_noise_prior(model.noise_posterior(calib[~h]).mean(0)), h) for h in (halves, ~halves)]
+    return scores_by_part(parts, obs, fut)
 
 
 def causal_prior_scores(
@@ -134,19 +140,15 @@ def causal_prior_scores(
     """Per-window scores of ``model`` with the noise prior a running tracker would have had: per
     recording, ``chunks`` chunks by time, each with the prior pooled from the full prefixes
     ``calib`` of the windows whose last point ``t0`` came before the chunk's first (none: uniform)."""
-    from bench_intent import evaluate
-
     post = model.noise_posterior(calib)  # N x J_r, every window once
-    out: dict[str, list[torch.Tensor]] = {}
+    parts = []
     for r in recording.unique():
         idx = (recording == r).nonzero().squeeze(-1)
         idx = idx[torch.argsort(t0[idx], stable=True)]
         for part in torch.tensor_split(idx, min(chunks, idx.numel())):
             seen = (recording == r) & (t0 < t0[part[0]])
-            m = model.with_noise_prior(post[seen].mean(0)) if bool(seen.any()) else model
-            for k, v in evaluate(m, obs[part], fut[part]).items():
-                out.setdefault(k, []).append(v)
-    return {k: torch.cat(v) for k, v in out.items()}
+            parts.append((model.with_noise_prior(post[seen].mean(0)) if bool(seen.any()) else model, part))
+    return scores_by_part(parts, obs, fut)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -315,8 +315,9 @@ class TrajectoryDataModule(pl.LightningDataModule):
         ends = torch.tensor(
             [recs[r].tracks[a].xy[-1].tolist() for a, r in zip(wins.agent_ids, wins.recordings)], dtype=torch.float64
         ).reshape(-1, 2)
-        names = list(dict.fromkeys(wins.recordings))
-        rec = torch.tensor([names.index(r) for r in wins.recordings], dtype=torch.long)
+        index = {name: i for i, name in enumerate(dict.fromkeys(wins.recordings))}
+        rec = torch.tensor([index[r] for r in wins.recordings], dtype=torch.long)
+        names = list(index)
         return WindowSet(
             wins.obs.to(torch.float64),
             wins.fut.to(torch.float64),

@@ -141,6 +141,14 @@ def _level_product(rows: torch.Tensor, shape: Sequence[int], zr: torch.Tensor) -
     return torch.bmm(rows, zr).view(*shape, zr.shape[-1] // 2, 2).movedim(-2, 0)
 
 
+def _normalised_prior(weights: Sequence[float], levels: int) -> list[float]:
+    """``noise_prior`` checked (one positive finite weight per noise level) and normalised."""
+    prior = [float(x) for x in weights]
+    if len(prior) != levels or any(not (x > 0 and math.isfinite(x)) for x in prior):
+        raise ValueError(f"noise_prior must hold one positive finite weight per noise level ({levels}), got {prior}")
+    return [x / math.fsum(prior) for x in prior]
+
+
 def _rotate_offsets(rotation: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
     """``einsum("bij,ktj->bkti", rotation, offsets)``: ``(B x 2 x 2)`` rotations of ``(K x T x 2)``
     offsets, by the ``bmm`` ``torch.einsum`` makes of it (its operand order depends on whether
@@ -282,9 +290,7 @@ class HumanIntentModel(nn.Module):
             raise ValueError(f"q_levels must be non-empty, positive, finite and distinct, got {qs}")
         if future_intensity not in ("levels", "fitted"):
             raise ValueError(f"future_intensity must be 'levels' or 'fitted', got {future_intensity!r}")
-        prior = None if noise_prior is None else [float(x) for x in noise_prior]
-        if prior is not None and (len(prior) != len(rs) or any(not (x > 0 and math.isfinite(x)) for x in prior)):
-            raise ValueError(f"noise_prior must hold one positive finite weight per noise level ({len(rs)}), got {prior}")
+        prior = None if noise_prior is None else _normalised_prior(noise_prior, len(rs))
         if not (pos_var > 0 and vel_var > 0):
             raise ValueError(f"pos_var and vel_var must be positive, got {pos_var}, {vel_var}")
         if not 0.0 <= prune_threshold < 1.0:
@@ -295,7 +301,7 @@ class HumanIntentModel(nn.Module):
         self.num_modes, self.max_modes, self.prune_threshold = int(num_modes), int(max_modes), float(prune_threshold)
         self.q_init, self.r_levels, self.q_levels = float(q), rs, qs
         self.future_intensity, self.base_mode = str(future_intensity), bool(base_mode)
-        self.noise_prior = None if prior is None else [x / math.fsum(prior) for x in prior]
+        self.noise_prior = prior
         self.pos_var, self.vel_var = float(pos_var), float(vel_var)
         self.min_speed, self.goal_blend_time = float(min_speed), float(goal_blend_time)
         self.stationary, self.stationary_q_init = bool(stationary), float(stationary_q)
@@ -422,10 +428,7 @@ class HumanIntentModel(nn.Module):
     def _set_noise_prior(self, weights: torch.Tensor) -> None:
         """Set ``noise_prior`` in place, as the constructor does (for the tracker's learned prior on
         its own copy; the cached solves do not depend on it)."""
-        prior = [float(x) for x in weights.reshape(-1)]
-        if len(prior) != len(self.r_levels) or any(not (x > 0 and math.isfinite(x)) for x in prior):
-            raise ValueError(f"noise_prior must hold one positive finite weight per noise level ({len(self.r_levels)}), got {prior}")
-        self.noise_prior = [x / math.fsum(prior) for x in prior]
+        self.noise_prior = _normalised_prior(weights.reshape(-1).tolist(), len(self.r_levels))
         self.noise_log_prior = torch.tensor(self.noise_prior, dtype=torch.float64, device=self.level_r.device).log()
 
     def noise_posterior(self, obs: torch.Tensor) -> torch.Tensor:
@@ -571,7 +574,7 @@ class HumanIntentModel(nn.Module):
         # d/dt k(t, s) at t = 0 (the last slot, after every observation time s <= 0)
         kvo = self.vel_var * a[None] + q[:, None] * a.pow(2)[None] / 2.0
         Kff = Kall[:, To:, To:]
-        if self.future_intensity == "fitted" and any(f != 1.0 for f in self.q_levels):
+        if self.future_intensity == "fitted":  # (a factor 1 adds exactly zero)
             # white acceleration of intensity q x f before the last slot and the fitted q after it:
             # the future block gains (q - q f) W, W the unit-intensity IWP from the last slot (the
             # cross block is unchanged: the past does not see the noise that comes after it)

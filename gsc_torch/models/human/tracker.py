@@ -85,7 +85,10 @@ class HumanIntentTracker:
     @property
     def noise_prior(self) -> torch.Tensor | None:
         """``(J_r,)`` the learned prior over the noise levels (``None`` until a full window was pooled)."""
-        return None if self._posterior_sum is None else (self._posterior_sum / self._pooled).clamp_min(torch.finfo(torch.float64).tiny)
+        if self._posterior_sum is None:
+            return None
+        # a level no window supports would have weight 0 (an exact underflow); a prior weight must be positive
+        return (self._posterior_sum / self._pooled).clamp_min(torch.finfo(torch.float64).tiny)
 
     @property
     def pooled_windows(self) -> int:
@@ -100,8 +103,8 @@ class HumanIntentTracker:
         total = post.sum(0)
         self._posterior_sum = total if self._posterior_sum is None else self._posterior_sum + total
         self._pooled += int(full.sum())
-        # a level no window supports would have weight 0 (an exact underflow); a prior weight must be positive
-        prior = (self._posterior_sum / self._pooled).clamp_min(torch.finfo(torch.float64).tiny)
+        prior = self.noise_prior
+        assert prior is not None
         if self.model is self.base_model:
             self.model = self.base_model.with_noise_prior(prior)  # the tracker's own copy
         else:
