@@ -733,13 +733,22 @@ def anchors(args: argparse.Namespace) -> None:
         hs, rs = make_problems(args.seed, B, 4, 4, 2)
         kh, kr = to_torch(hs, "float32", "dense", False), to_torch(rs, "float32", "dense", False)
         h, r = GaussianMixture(**kh), GaussianMixture(**kr)
-        secs = time_group(
-            {"soa": lambda: soa_closed_form(kh, kr), "coef": lambda: coef(h, r), "default": lambda: default(h, r)}, args.budget
-        )
+        group = {"soa": lambda: soa_closed_form(kh, kr), "coef": lambda: coef(h, r), "default": lambda: default(h, r)}
+        if not args.no_compile:
+            # traced, the search is a while_loop over every point until the slowest one stops
+            t0 = time.perf_counter()
+            compiled_big = _compiled_default()
+            if compiled_big is not None:
+                compiled_big(h, r)
+                group["compiled"] = lambda: compiled_big(h, r)
+                print(f"#   torch.compile(GSCArbiter(), fullgraph=True) at B={B}: {time.perf_counter() - t0:.1f} s to compile", flush=True)
+        secs = time_group(group, args.budget)
         cfg = f"float32 B={B} 4×4 D=2"
         add(cfg, "SoA closed form, plain torch", secs["soa"], B, "SoA", 1.0)
         add(cfg, "GSCArbiter(argmax='coefficient')", secs["coef"], B, "SoA", secs["coef"] / secs["soa"])
         add(cfg, "GSCArbiter() default", secs["default"], B, "coef", secs["default"] / secs["coef"])
+        if "compiled" in secs:
+            add(cfg, "default, torch.compile fullgraph", secs["compiled"], B, "coef", secs["compiled"] / secs["coef"])
         res = find_modes(coef(h, r).joint)
         it2 = res.point_iterations.double()
         iters_d2 = _iterations_line(cfg, it2)

@@ -65,6 +65,30 @@ def _step_(x1: torch.Tensor, x2: torch.Tensor, p, beta: torch.Tensor, b: Workspa
     return _Step(s1, s2, beta, s1, s2)
 
 
+def _stretch_step_(x1: torch.Tensor, x2: torch.Tensor, p, beta: torch.Tensor, b: Workspace) -> _Step:  # type: ignore[no-untyped-def]
+    """:func:`gsc_torch.modes._cols_stretch_step` (several blocks); ``beta`` is updated in place."""
+    lp, q1, q2 = _terms_(x1, x2, p, b)
+    xs, ns = tuple(x1.shape), tuple(lp.shape[1:])
+    ks = (p.m1.shape[0], *xs)
+    m = torch.amax(lp, 0, out=b("m", ns))
+    e = exp_shifted_(lp.sub_(m))
+    tot = torch.sum(e, 0, out=b("tot", ns))
+    e = e.unsqueeze(1)  # k 1 ...
+    a11, a12, a22 = (_weighted_sum(e, v, b(n, xs), b, ks) for n, v in (("a11", p.p11), ("a12", p.p12), ("a22", p.p22)))
+    g1, g2 = _weighted_sum(e, q1, b("g1", xs), b, ks), _weighted_sum(e, q2, b("g2", xs), b, ks)
+    tmp = b("tmp", xs)
+    det = torch.mul(a11, a22, out=b("det", xs)).sub_(torch.mul(a12, a12, out=tmp))
+    s1 = torch.mul(a22, g1, out=b("s1", xs)).sub_(torch.mul(a12, g2, out=tmp)).div_(det)
+    s2 = torch.mul(a11, g2, out=b("s2", xs)).sub_(torch.mul(a12, g1, out=tmp)).div_(det)
+    fs = torch.clamp_min(beta, 1.0, out=b("fs", ns))  # the stretch
+    c1, c2 = torch.mul(fs, s1, out=b("c1", xs)), torch.mul(fs, s2, out=b("c2", xs))
+    y1, y2 = torch.add(x1, c1, out=b("y1", xs)), torch.add(x2, c2, out=b("y2", xs))
+    lp_new, _, _ = _terms_(y1, y2, p, b)  # overwrites lp (e), q1, q2: no longer read
+    climbs = torch.ge(torch.sum(exp_shifted_(lp_new.sub_(m)), 0, out=b("tot2", ns)), tot, out=b("climbs", ns, torch.bool))
+    torch.where(climbs, fs.mul(2.0).clamp_max_(1024.0), fs.mul(0.5).clamp_min_(1.0), out=beta)  # _next_beta
+    return _Step(torch.where(climbs, c1, s1, out=c1), torch.where(climbs, c2, s2, out=c2), beta, s1, s2)
+
+
 def _newton_step_(x1: torch.Tensor, x2: torch.Tensor, p, beta: torch.Tensor, b: Workspace) -> _Step:  # type: ignore[no-untyped-def]
     """:func:`gsc_torch.modes._cols_newton_step` (one block); ``beta`` is updated in place."""
     lp, q1, q2 = _terms_(x1, x2, p, b)
@@ -90,16 +114,20 @@ def _newton_step_(x1: torch.Tensor, x2: torch.Tensor, p, beta: torch.Tensor, b: 
     h11, h12, h22 = h(a11, g1, g1, rq1, q1, "h11"), h(a12, g1, g2, rq1, q2, "h12"), h(a22, g2, g2, rq2, q2, "h22")
     hdet = torch.mul(h11, h22, out=b("hdet", xs)).sub_(torch.mul(h12, h12, out=tmp))
     nd = torch.gt(h11, 0, out=b("nd", xs, torch.bool)).bitwise_and_(torch.gt(hdet, 0, out=b("nd2", xs, torch.bool))).squeeze(0)
-    c1 = torch.mul(h22, g1, out=b("c1", xs)).sub_(torch.mul(h12, g2, out=tmp)).div_(hdet)
-    c1 = torch.where(nd, c1, torch.mul(beta, s1, out=tmp), out=c1)
-    c2 = torch.mul(h11, g2, out=b("c2", xs)).sub_(torch.mul(h12, g1, out=tmp)).div_(hdet)
-    c2 = torch.where(nd, c2, torch.mul(beta, s2, out=tmp), out=c2)
+    fn = torch.clamp_max(beta, 1.0, out=b("fn", ns))  # the Newton increment's damping
+    fs = torch.clamp_min(beta, 1.0, out=b("fs", ns))  # the mean-shift increment's stretch
+    c1 = torch.mul(h22, g1, out=b("c1", xs)).sub_(torch.mul(h12, g2, out=tmp)).div_(hdet).mul_(fn)
+    c1 = torch.where(nd, c1, torch.mul(fs, s1, out=tmp), out=c1)
+    c2 = torch.mul(h11, g2, out=b("c2", xs)).sub_(torch.mul(h12, g1, out=tmp)).div_(hdet).mul_(fn)
+    c2 = torch.where(nd, c2, torch.mul(fs, s2, out=tmp), out=c2)
     y1, y2 = torch.add(x1, c1, out=b("y1", xs)), torch.add(x2, c2, out=b("y2", xs))
     lp_new, _, _ = _terms_(y1, y2, p, b)  # overwrites lp (r), q1, q2, rq scratch: no longer read
     climbs = torch.ge(torch.sum(exp_shifted_(lp_new.sub_(m)), 0, out=b("tot2", ns)), tot, out=b("climbs", ns, torch.bool))
-    grow = torch.bitwise_not(nd, out=b("grow", ns, torch.bool)).bitwise_and_(climbs)  # climbs & ~nd
-    doubled = torch.mul(beta, 2.0, out=b("doubled", ns)).clamp_max_(1024.0)
-    torch.where(grow, doubled, b("ones", ns).fill_(1.0), out=beta)
+    # the next beta: doubled after a step that climbs (damped Newton up to 1, stretch up to 1024),
+    # halved after one that does not (damping down to 2^-10, stretch down to 1)
+    up = torch.where(nd, fn.mul(2.0).clamp_max_(1.0), fs.mul(2.0).clamp_max_(1024.0))
+    down = torch.where(nd, fn.mul(0.5).clamp_min_(2.0**-10), fs.mul(0.5).clamp_min_(1.0))
+    torch.where(climbs, up, down, out=beta)
     return _Step(torch.where(climbs, c1, s1, out=c1), torch.where(climbs, c2, s2, out=c2), beta, s1, s2)
 
 
@@ -160,13 +188,12 @@ def cols_active_set_(
     all_active = True
     for it in range(1, max_iter + 1 if work.numel() else 1):
         late = it > newton_after
-        newton = late and C == 1
         n = w1.shape[1]
         if whole and repeat > 1:  # points (C x repeat x Q), the parameters broadcast over the repeats
             args = (grid(w1), grid(w2), shared, grid(beta))
         else:
             args = (w1, w2, pw, beta)
-        st = (_newton_step_ if newton else _step_)(*args, b)
+        st = ((_newton_step_ if C == 1 else _stretch_step_) if late else _step_)(*args, b)
         s1, s2, m1, m2 = (t.reshape(C, n) for t in (st.s1, st.s2, st.m1, st.m2))
         if whole:
             counts.add_(active)
@@ -174,7 +201,7 @@ def cols_active_set_(
             counts.index_add_(0, work, active.long())
         n1, n2 = torch.add(w1, m1, out=b("n1", (C, n))), torch.add(w2, m2, out=b("n2", (C, n)))
         moved = _moving_(n1, n2, m1, m2, tol, b)
-        if newton:  # the Newton or stretched increment taken
+        if late:  # the Newton or stretched increment taken
             n1, n2 = torch.add(w1, s1, out=n1), torch.add(w2, s2, out=n2)
         if all_active:
             w1.copy_(n1)

@@ -16,8 +16,10 @@ Slow points. Mean-shift converges linearly, and crawls where components merge or
 The points still moving after a few iterations therefore take accelerated steps that must climb
 (``log p`` may not decrease): the Newton step where the Hessian of ``log p`` is negative definite
 (for one 2 x 2 block in closed form; for general blocks over all ``D`` coordinates, which the
-components' rank-one terms couple), otherwise the mean-shift step stretched by a factor doubled
-while that climbs (several 2 x 2 blocks take only the stretched steps).
+components' rank-one terms couple), otherwise the mean-shift step stretched (several 2 x 2 blocks
+take the stretched steps only). One factor per point controls both: doubled after a step that
+climbs, halved after one that does not (:func:`_next_beta`), so a Newton step that overshoots is
+damped next time and a stretch that overshoots is shortened, not dropped back to the plain step.
 Every point still stops when its *mean-shift* step is below ``tol``, so the modes are the same
 fixed points, reached in fewer iterations (no point of the benchmark problems reaches the cap).
 
@@ -233,6 +235,29 @@ def _moving(new: torch.Tensor, step: torch.Tensor, tol: float) -> torch.Tensor:
     return step.abs().amax((-1, -2)) > tol * (1.0 + new.abs().amax((-1, -2)))
 
 
+def _step_scales(beta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The late iterations' step control ``beta`` as the Newton increment's damping
+    ``min(beta, 1)`` and the mean-shift increment's stretch ``max(beta, 1)``."""
+    return beta.clamp_max(1.0), beta.clamp_min(1.0)
+
+
+def _next_beta(beta: torch.Tensor, newton: torch.Tensor | bool, climbs: torch.Tensor) -> torch.Tensor:
+    """The next step control after a late iteration whose candidate was the damped Newton
+    increment (``newton``) or the stretched mean-shift increment (elsewhere): doubled after a
+    candidate that climbs (the damping up to 1, the stretch up to 1024), halved after one that
+    does not (the damping down to 2^-10, the stretch down to 1), so a point keeps the pace it has
+    learned instead of starting again from the plain step. Every taken step still climbs (the
+    plain mean-shift increment replaces a candidate that does not)."""
+    damp, stretch = _step_scales(beta)
+    up, down = (2.0 * stretch).clamp_max(1024.0), (0.5 * stretch).clamp_min(1.0)
+    if isinstance(newton, torch.Tensor):
+        up = torch.where(newton, (2.0 * damp).clamp_max(1.0), up)
+        down = torch.where(newton, (0.5 * damp).clamp_min(2.0**-10), down)
+    elif newton:
+        up, down = (2.0 * damp).clamp_max(1.0), (0.5 * damp).clamp_min(2.0**-10)
+    return torch.where(climbs, up, down)
+
+
 def find_modes(
     mixture: GaussianMixture,
     starts: torch.Tensor | None = None,
@@ -364,10 +389,10 @@ def _newton(
     moments: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The increment of points ``x (... x S x C x n)`` that mean-shift approaches slowly: the Newton
-    increment on ``log p`` where its Hessian is negative definite, else the mean-shift increment
-    ``plain`` stretched by ``beta (... x S x 1 x 1)``; each taken only if it climbs
-    (``log p`` does not decrease), otherwise ``plain`` (which always does). Returns it and the next
-    ``beta`` (doubled while stretched steps climb, as :func:`_stretch`).
+    increment on ``log p`` where its Hessian is negative definite, damped by ``min(beta, 1)``,
+    else the mean-shift increment ``plain`` stretched by ``max(beta, 1)`` (``beta (... x S x 1 x
+    1)``); each taken only if it climbs (``log p`` does not decrease), otherwise ``plain`` (which
+    always does). Returns it and the next ``beta`` (:func:`_next_beta`).
 
     With normalised responsibilities ``r``, ``q_k = Σ_k^{-1}(μ_k - x)`` (``(... x S x K x C x n)``),
     ``g = Σ r_k q_k`` and ``A = Σ r_k Σ_k^{-1}`` (block diagonal):
@@ -383,10 +408,10 @@ def _newton(
     L = torch.where(ok[..., None, None], L, torch.eye(L.shape[-1], dtype=L.dtype, device=L.device))
     nd = ok.reshape(beta.shape)
     newton = torch.cholesky_solve(g.unsqueeze(-1), L).reshape(x.shape)
-    cand = torch.where(nd, newton, beta * plain)
+    damp, stretch = _step_scales(beta)
+    cand = torch.where(nd, damp * newton, stretch * plain)
     climbs = (logsumexp(_terms(x + cand, p)[0]) >= logsumexp(lp)).reshape(beta.shape)
-    beta = torch.where(climbs & ~nd, (2.0 * beta).clamp_max(1024.0), torch.ones_like(beta))
-    return torch.where(climbs, cand, plain), beta
+    return torch.where(climbs, cand, plain), _next_beta(beta, nd, climbs)
 
 
 def _masked_iteration(
@@ -452,15 +477,14 @@ def _hessian_from_moments(w: torch.Tensor, A: torch.Tensor, g: torch.Tensor, q: 
 
 def _stretch(x: torch.Tensor, step: torch.Tensor, p: _Params, beta: torch.Tensor, lse: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """The mean-shift ``step`` of points ``x (N x 1 x C x n)`` that it approaches slowly, stretched
-    by ``beta (N x 1 x 1 x 1)`` where that climbs (``log p(x + beta step) >= log p(x)``), and the
-    next ``beta``: doubled while the stretched steps climb (up to 1024), else back to 1 and the
-    plain step (mean-shift always climbs). Linear convergence with rate ``ρ`` speeds up to
-    ``|1 - beta (1 - ρ)|``; a point crawling away from a saddle doubles its pace. ``lse``: the
-    logsumexp of the terms at ``x`` (``log p(x)`` up to a constant)."""
-    cand = beta * step
+    by ``beta (N x 1 x 1 x 1)`` where that climbs (``log p(x + beta step) >= log p(x)``), else the
+    plain step (mean-shift always climbs), and the next ``beta`` (:func:`_next_beta`: doubled up to
+    1024 while the stretched steps climb, halved down to 1 when one does not). Linear convergence
+    with rate ``ρ`` speeds up to ``|1 - beta (1 - ρ)|``; a point crawling away from a saddle doubles
+    its pace. ``lse``: the logsumexp of the terms at ``x`` (``log p(x)`` up to a constant)."""
+    cand = _step_scales(beta)[1] * step
     climbs = (logsumexp(_terms(x + cand, p)[0]) >= lse).reshape(beta.shape)
-    beta = torch.where(climbs, (2.0 * beta).clamp_max(1024.0), torch.ones_like(beta))
-    return torch.where(climbs, cand, step), beta
+    return torch.where(climbs, cand, step), _next_beta(beta, False, climbs)
 
 
 def _take0(t: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
@@ -561,7 +585,12 @@ def _cols_step(x1: torch.Tensor, x2: torch.Tensor, p: _Cols) -> tuple[torch.Tens
     """One mean-shift increment ``A^{-1} Σ_k r_k Σ_k^{-1}(μ_k - x)`` for points ``x1, x2 (C x N)``
     (the responsibilities unnormalised: the increment does not depend on their scale)."""
     lp, q1, q2 = _cols_terms(x1, x2, p)
-    e = exp_shifted(lp - lp.amax(0)).unsqueeze(1)  # k 1 N
+    return _cols_weighted_step(exp_shifted(lp - lp.amax(0)).unsqueeze(1), q1, q2, p)
+
+
+def _cols_weighted_step(e: torch.Tensor, q1: torch.Tensor, q2: torch.Tensor, p: _Cols) -> tuple[torch.Tensor, torch.Tensor]:
+    """The mean-shift increment from (unnormalised) responsibilities ``e (k x 1 x N)`` and the
+    precision-weighted residuals ``q1, q2 (k x C x N)`` of :func:`_cols_terms`."""
     a11, a12, a22 = (e * p.p11).sum(0), (e * p.p12).sum(0), (e * p.p22).sum(0)  # C N
     g1, g2 = (e * q1).sum(0), (e * q2).sum(0)
     det = a11 * a22 - a12 * a12
@@ -572,10 +601,10 @@ def _cols_newton_step(
     x1: torch.Tensor, x2: torch.Tensor, p: _Cols, beta: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """For one 2 x 2 block (``C = 1``), the increments of the points that mean-shift approaches
-    slowly: the Newton increment on ``log p`` where the Hessian is negative definite, else the
-    mean-shift increment stretched by ``beta (N)`` (doubled while the stretched steps climb: a
-    point crawling away from a saddle), each taken only if it climbs, otherwise the plain
-    mean-shift increment (which always does). Returns the increments, the next ``beta`` and the
+    slowly: the Newton increment on ``log p`` where the Hessian is negative definite (damped by
+    ``min(beta, 1)``), else the mean-shift increment stretched by ``max(beta, 1)`` (``beta (N)``;
+    :func:`_next_beta`), each taken only if it climbs, otherwise the plain mean-shift increment
+    (which always does). Returns the increments, the next ``beta`` and the
     plain mean-shift increments (the stopping rule reads those, as without this step).
 
     With normalised responsibilities ``r``, ``g = Σ r_k q_k`` (``q_k = Σ_k^{-1}(μ_k - x)``) and
@@ -596,12 +625,12 @@ def _cols_newton_step(
     h22 = a22 + g2 * g2 - (rq2 * q2).sum(0)
     hdet = h11 * h22 - h12 * h12
     nd = ((h11 > 0) & (hdet > 0)).squeeze(0)
-    c1 = torch.where(nd, (h22 * g1 - h12 * g2) / hdet, beta * s1)
-    c2 = torch.where(nd, (h11 * g2 - h12 * g1) / hdet, beta * s2)
+    damp, stretch = _step_scales(beta)
+    c1 = torch.where(nd, (h22 * g1 - h12 * g2) / hdet * damp, stretch * s1)
+    c2 = torch.where(nd, (h11 * g2 - h12 * g1) / hdet * damp, stretch * s2)
     lp_new, _, _ = _cols_terms(x1 + c1, x2 + c2, p)
     climbs = exp_shifted(lp_new - m).sum(0) >= tot  # log p(x + c) >= log p(x)
-    beta = torch.where(climbs & ~nd, (2.0 * beta).clamp_max(1024.0), torch.ones_like(beta))
-    return torch.where(climbs, c1, s1), torch.where(climbs, c2, s2), beta, s1, s2
+    return torch.where(climbs, c1, s1), torch.where(climbs, c2, s2), _next_beta(beta, nd, climbs), s1, s2
 
 
 def _cols_log_prob(x1: torch.Tensor, x2: torch.Tensor, p: _Cols) -> torch.Tensor:
@@ -616,18 +645,31 @@ def _cols_moving(n1: torch.Tensor, n2: torch.Tensor, s1: torch.Tensor, s2: torch
     return step > tol * (1.0 + torch.maximum(n1.abs(), n2.abs()).amax(0))
 
 
-def _cols_newton(late: bool, blocks: int) -> bool:
-    """Whether :func:`_cols_advance` takes :func:`_cols_newton_step` (late iterations, one block);
-    otherwise the increment taken is the mean-shift increment itself."""
-    return late and blocks == 1
+def _cols_stretch_step(
+    x1: torch.Tensor, x2: torch.Tensor, p: _Cols, beta: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """For several 2 x 2 blocks (``C > 1``, where the Hessian couples the blocks), the increments
+    of the points that mean-shift approaches slowly: the mean-shift increment stretched by
+    ``max(beta, 1)`` where that climbs, otherwise the plain one (:func:`_stretch`); returns as
+    :func:`_cols_newton_step`. Without it, such points crawl to the iteration cap."""
+    lp, q1, q2 = _cols_terms(x1, x2, p)
+    m = lp.amax(0)
+    e = exp_shifted(lp - m)
+    tot = e.sum(0)
+    s1, s2 = _cols_weighted_step(e.unsqueeze(1), q1, q2, p)  # the plain increment, as _cols_step
+    stretch = _step_scales(beta)[1]
+    c1, c2 = stretch * s1, stretch * s2
+    lp_new, _, _ = _cols_terms(x1 + c1, x2 + c2, p)
+    climbs = exp_shifted(lp_new - m).sum(0) >= tot  # log p(x + c) >= log p(x)
+    return torch.where(climbs, c1, s1), torch.where(climbs, c2, s2), _next_beta(beta, False, climbs), s1, s2
 
 
 def _cols_advance(x1: torch.Tensor, x2: torch.Tensor, p: _Cols, beta: torch.Tensor, late: bool) -> tuple[torch.Tensor, ...]:
     """One iteration's increments ``s1, s2`` (taken), ``m1, m2`` (mean-shift: the stopping rule
-    reads these) and the next ``beta``; ``late`` (past ``_NEWTON_AFTER`` iterations, one block):
-    :func:`_cols_newton_step`."""
-    if _cols_newton(late, x1.shape[0]):
-        return _cols_newton_step(x1, x2, p, beta)
+    reads these) and the next ``beta``; ``late`` (past ``_NEWTON_AFTER`` iterations):
+    :func:`_cols_newton_step` for one block, :func:`_cols_stretch_step` for several."""
+    if late:
+        return (_cols_newton_step if x1.shape[0] == 1 else _cols_stretch_step)(x1, x2, p, beta)
     s1, s2 = _cols_step(x1, x2, p)
     return s1, s2, beta, s1, s2
 
@@ -736,7 +778,7 @@ def _cols_search(
             step = _cols_advance(grid(w1), grid(w2), shared, grid(beta), late)
         else:
             step = _cols_advance(w1, w2, pw, beta, late)
-        plain = not _cols_newton(late, w1.shape[0])  # the mean-shift increment taken
+        plain = not late  # the mean-shift increment taken
         s1, s2, beta, m1, m2 = (flat(t) for t in step) if whole and repeat > 1 else step
         counts = counts + active if whole else counts.index_add(0, work, active.long())
         n1, n2 = w1 + m1, w2 + m2
@@ -825,13 +867,17 @@ def _scalar_search(
                 h22 = a22 + g2 * g2 - n22
                 hdet = h11 * h22 - h12 * h12
                 nd = h11 > 0 and hdet > 0
+                damp, stretch = min(beta, 1.0), max(beta, 1.0)  # _step_scales
                 if nd:
-                    t1, t2 = (h22 * g1 - h12 * g2) / hdet, (h11 * g2 - h12 * g1) / hdet
+                    t1, t2 = (h22 * g1 - h12 * g2) / hdet * damp, (h11 * g2 - h12 * g1) / hdet * damp
                 else:
-                    t1, t2 = beta * s1, beta * s2
+                    t1, t2 = stretch * s1, stretch * s2
                 n_lps, _, _, _ = terms(x1 + t1, x2 + t2)
                 climbs = total(n_lps, m) >= tot
-                beta = min(2.0 * beta, 1024.0) if climbs and not nd else 1.0
+                if nd:  # _next_beta
+                    beta = min(2.0 * damp, 1.0) if climbs else max(0.5 * damp, 2.0**-10)
+                else:
+                    beta = min(2.0 * stretch, 1024.0) if climbs else max(0.5 * stretch, 1.0)
                 if climbs:
                     c1, c2 = t1, t2
             n1, n2 = x1 + s1, x2 + s2

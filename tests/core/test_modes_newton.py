@@ -98,3 +98,63 @@ def test_record_iterations_collects_every_searched_start() -> None:
     with record_iterations() as after:
         pass
     assert after == []
+
+
+def test_step_control_doubles_after_a_climb_and_halves_after_a_miss() -> None:
+    # one factor per point: the Newton increment's damping min(beta, 1), the stretch max(beta, 1)
+    beta = torch.tensor([1.0, 0.25, 2.0**-10, 1.0, 8.0, 1024.0, 1.0, 0.5, 8.0])
+    newton = torch.tensor([True, True, True, True, False, False, False, False, True])
+    climbs = torch.tensor([True, True, False, False, True, True, False, False, False])
+    damp, stretch = modes._step_scales(beta)
+    assert torch.equal(damp, beta.clamp_max(1.0)) and torch.equal(stretch, beta.clamp_min(1.0))
+    got = modes._next_beta(beta, newton, climbs)
+    #       Newton: climbs (1 stays 1, 1/4 -> 1/2), misses (floor 2^-10, 1 -> 1/2); stretch: climbs (x2,
+    #       capped at 1024), misses (never below 1; a damping below 1 counts as 1); a Newton miss at
+    #       a stretch of 8 damps from 1
+    want = torch.tensor([1.0, 0.5, 2.0**-10, 0.5, 16.0, 1024.0, 1.0, 1.0, 0.5])
+    assert torch.equal(got, want)
+    assert torch.equal(
+        modes._next_beta(beta, False, climbs), torch.where(climbs, (2 * stretch).clamp_max(1024.0), (stretch / 2).clamp_min(1.0))
+    )
+
+
+def test_damped_newton_steps_shorten_the_slowest_searches(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Ablation: the same search with the step control of 0.3.0 (a Newton step that overshoots is
+    followed by an undamped one, a stretch that overshoots restarts from the plain step) takes
+    longer for its slowest points and reaches the same modes."""
+    torch.manual_seed(0)
+    gm = random_mixture((1024,), K=4, D=2, spread=0.8)
+    monkeypatch.setattr(modes, "_REUSE_BUFFERS", False)  # the functional iteration reads the helpers
+    now = find_modes(gm)
+
+    def reset(beta, newton, climbs):  # type: ignore[no-untyped-def]
+        nd = newton if isinstance(newton, torch.Tensor) else torch.full_like(climbs, bool(newton))
+        return torch.where(climbs & ~nd, (2.0 * beta).clamp_max(1024.0), torch.ones_like(beta))
+
+    monkeypatch.setattr(modes, "_step_scales", lambda beta: (torch.ones_like(beta), beta))
+    monkeypatch.setattr(modes, "_next_beta", reset)
+    before = find_modes(gm)
+    assert int(now.point_iterations.max()) < int(before.point_iterations.max())
+    assert float(now.point_iterations.double().mean()) <= float(before.point_iterations.double().mean())
+    same = (now.modes - before.modes).abs().amax(-1) < 1e-6  # the same local maximum from this start
+    assert float(same.double().mean()) > 0.99
+    # a start that ends elsewhere ends at least as high (the steps climb; only their lengths differ)
+    assert bool((now.log_prob[~same] >= before.log_prob[~same] - 1e-12).all())
+
+
+def test_several_2x2_blocks_take_stretched_steps_and_reach_the_modes(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Trajectories with one 2 x 2 block per waypoint: the Hessian couples the blocks, so the slow
+    points take stretched mean-shift steps; plain mean-shift leaves some at the iteration cap."""
+    torch.manual_seed(0)
+    gm = random_mixture((512,), K=4, D=4, blocks=2, spread=0.5)
+    fast = find_modes(gm, max_iter=100)
+    with monkeypatch.context() as m:
+        m.setattr(modes, "_NEWTON_AFTER", 10**6)  # plain mean-shift throughout
+        capped = find_modes(gm, max_iter=100)
+        slow = find_modes(gm, max_iter=20000, tol=1e-13)
+    assert int((capped.point_iterations == 100).sum()) > 0  # plain mean-shift does not get there
+    assert int(fast.point_iterations.max()) < 100 and int(slow.point_iterations.max()) < 20000
+    origin = local_origin(gm.logits, gm.loc)
+    scale = 1.0 + (slow.modes - origin.unsqueeze(-2)).abs().amax(-1)
+    assert float(((fast.modes - slow.modes).abs().amax(-1) / scale).max()) < 1e-6
+    assert bool((fast.log_prob >= slow.log_prob - 1e-10).all())
