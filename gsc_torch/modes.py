@@ -689,7 +689,8 @@ def _cols_search(
     modes reached, the log density there ``(N)`` and the iterations of each point ``(N)``.
 
     The stopping rule of :func:`_mode_search`; the points still moving after ``_NEWTON_AFTER``
-    iterations take the safeguarded Newton steps of :func:`_cols_newton_step` (one block). Every
+    iterations take the safeguarded Newton steps of :func:`_cols_newton_step` (one block) or the
+    stretched steps of :func:`_cols_stretch_step` (several blocks). Every
     point's iterates are the same whether it runs alone, masked or in an active set, eagerly or
     traced (there the first iterations are unrolled, the rest is a ``while_loop``).
     ``run (N)`` bool (eagerly): search only these points (see :func:`_mode_search`).
