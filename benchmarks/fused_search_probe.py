@@ -14,7 +14,8 @@ hand): the iteration of ``gsc_torch.modes._scalar_search`` (mean-shift for 5 ite
 safeguarded Newton / stretched steps with the same step control and stopping rule) for one 2 x 2
 block, in the input's dtype. It swaps it in for the buffered tensor search of
 ``GSCArbiter()`` and prints, side by side (round-robin, medians, one thread), the coefficient
-rule, the default with the tensor search and the default with the C++ search, and how far the
+rule, the default with the tensor search, with the C++ search and with no search at all (the
+starts taken as they are: the floor of everything around the search), and how far the
 commands of the two defaults are apart (different rounding: the modes agree to the search's
 tolerance) and whether they stop alike.
 
@@ -175,6 +176,12 @@ def fused_active_set(ext):  # type: ignore[no-untyped-def]
     return search
 
 
+def no_search(x1, x2, p, gather, *, max_iter, tol, newton_after, run, repeat):  # type: ignore[no-untyped-def]
+    """The starts returned as they are: what the default costs around its search (its floor)."""
+    N = x1.shape[-1]
+    return x1, x2, x1.new_zeros(N), torch.zeros(N, dtype=torch.int64)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--batch", type=int, default=16384)
@@ -193,7 +200,8 @@ def main(argv: list[str] | None = None) -> int:
     coef, default = GSCArbiter(argmax="coefficient"), GSCArbiter()
     print(f"# torch {torch.__version__}, 1 thread; B = {args.batch}, 4x4 mixtures, D = 2 (bench_core's problems)")
     print(
-        f"{'dtype':8s} {'coefficient rule':>17s} {'default, tensor':>16s} {'default, C++':>13s} {'÷ coef (tensor / C++)':>23s} {'max |Δ command|':>16s} {'same stops':>10s}"
+        f"{'dtype':8s} {'coefficient rule':>17s} {'default, tensor':>16s} {'default, C++':>13s} {'no search':>10s}"
+        f" {'÷ coef (tensor / C++ / none)':>29s} {'max |Δ command|':>16s} {'same stops':>10s}"
     )
     hs, rs = make_problems(args.seed, args.batch, 4, 4, 2)
     for dtype in ("float32", "float64"):
@@ -211,13 +219,19 @@ def main(argv: list[str] | None = None) -> int:
 
         with torch.inference_mode():
             a, b = with_search(tensor_search)(), with_search(fused)()
-            secs = time_group({"coef": lambda: coef(h, r), "tensor": with_search(tensor_search), "fused": with_search(fused)}, args.budget)
+            fns = {
+                "coef": lambda: coef(h, r),
+                "tensor": with_search(tensor_search),
+                "fused": with_search(fused),
+                "none": with_search(no_search),
+            }
+            secs = time_group(fns, args.budget)
         d = float((a.command - b.command).abs().max())
         same = bool(torch.equal(a.stop, b.stop))
         c = secs["coef"]
         print(
-            f"{dtype:8s} {c * 1e3:14.1f} ms {secs['tensor'] * 1e3:13.1f} ms {secs['fused'] * 1e3:10.1f} ms "
-            f"{secs['tensor'] / c:14.2f} / {secs['fused'] / c:.2f} {d:16.1e} {str(same):>10s}"
+            f"{dtype:8s} {c * 1e3:14.1f} ms {secs['tensor'] * 1e3:13.1f} ms {secs['fused'] * 1e3:10.1f} ms {secs['none'] * 1e3:7.1f} ms"
+            f" {secs['tensor'] / c:16.2f} / {secs['fused'] / c:.2f} / {secs['none'] / c:.2f} {d:16.1e} {str(same):>10s}"
         )
     return 0
 
