@@ -660,6 +660,16 @@ def _compiled_default() -> Callable[..., Any] | None:
         return None
 
 
+def _add_compiled(group: dict[str, Callable[[], Any]], h: GaussianMixture, r: GaussianMixture, where: str) -> None:
+    """Time ``torch.compile(GSCArbiter(), fullgraph=True)`` on ``h, r`` in ``group`` as ``compiled``."""
+    t0 = time.perf_counter()
+    compiled = _compiled_default()
+    if compiled is not None:
+        compiled(h, r)
+        group["compiled"] = lambda: compiled(h, r)
+        print(f"#   torch.compile(GSCArbiter(), fullgraph=True){where}: {time.perf_counter() - t0:.1f} s to compile", flush=True)
+
+
 def anchors(args: argparse.Namespace) -> None:
     """The issue-8 figures, each beside its anchor, measured side by side (round-robin) in one run."""
     from gsc_torch.modes import find_modes
@@ -686,12 +696,7 @@ def anchors(args: argparse.Namespace) -> None:
             "default": lambda: default(h, r),
         }
         if not args.no_compile:
-            t0 = time.perf_counter()
-            compiled = _compiled_default()
-            if compiled is not None:
-                compiled(h, r)
-                group["compiled"] = lambda: compiled(h, r)
-                print(f"#   torch.compile(GSCArbiter(), fullgraph=True): {time.perf_counter() - t0:.1f} s to compile", flush=True)
+            _add_compiled(group, h, r, "")
             program = torch.export.export(default, (h, r)).module()
             group["exported"] = lambda: program(h, r)
         if args.aoti:
@@ -734,14 +739,8 @@ def anchors(args: argparse.Namespace) -> None:
         kh, kr = to_torch(hs, "float32", "dense", False), to_torch(rs, "float32", "dense", False)
         h, r = GaussianMixture(**kh), GaussianMixture(**kr)
         group = {"soa": lambda: soa_closed_form(kh, kr), "coef": lambda: coef(h, r), "default": lambda: default(h, r)}
-        if not args.no_compile:
-            # traced, the search is a while_loop over every point until the slowest one stops
-            t0 = time.perf_counter()
-            compiled_big = _compiled_default()
-            if compiled_big is not None:
-                compiled_big(h, r)
-                group["compiled"] = lambda: compiled_big(h, r)
-                print(f"#   torch.compile(GSCArbiter(), fullgraph=True) at B={B}: {time.perf_counter() - t0:.1f} s to compile", flush=True)
+        if not args.no_compile:  # traced, the search is a while_loop over every point until the slowest one stops
+            _add_compiled(group, h, r, f" at B={B}")
         secs = time_group(group, args.budget)
         cfg = f"float32 B={B} 4×4 D=2"
         add(cfg, "SoA closed form, plain torch", secs["soa"], B, "SoA", 1.0)

@@ -56,13 +56,19 @@ def _step_(x1: torch.Tensor, x2: torch.Tensor, p, beta: torch.Tensor, b: Workspa
     xs = tuple(x1.shape)
     ks = (p.m1.shape[0], *xs)
     e = exp_shifted_(lp.sub_(torch.amax(lp, 0, out=b("m", lp.shape[1:])))).unsqueeze(1)  # k 1 ...
+    s1, s2 = _weighted_step_(e, q1, q2, p, b, xs, ks)
+    return _Step(s1, s2, beta, s1, s2)
+
+
+def _weighted_step_(e, q1, q2, p, b: Workspace, xs: tuple[int, ...], ks: tuple[int, ...]) -> tuple[torch.Tensor, torch.Tensor]:  # type: ignore[no-untyped-def]
+    """:func:`gsc_torch.modes._cols_weighted_step` into the buffers ``s1, s2``."""
     a11, a12, a22 = (_weighted_sum(e, v, b(n, xs), b, ks) for n, v in (("a11", p.p11), ("a12", p.p12), ("a22", p.p22)))
     g1, g2 = _weighted_sum(e, q1, b("g1", xs), b, ks), _weighted_sum(e, q2, b("g2", xs), b, ks)
     tmp = b("tmp", xs)
     det = torch.mul(a11, a22, out=b("det", xs)).sub_(torch.mul(a12, a12, out=tmp))
     s1 = torch.mul(a22, g1, out=b("s1", xs)).sub_(torch.mul(a12, g2, out=tmp)).div_(det)
     s2 = torch.mul(a11, g2, out=b("s2", xs)).sub_(torch.mul(a12, g1, out=tmp)).div_(det)
-    return _Step(s1, s2, beta, s1, s2)
+    return s1, s2
 
 
 def _stretch_step_(x1: torch.Tensor, x2: torch.Tensor, p, beta: torch.Tensor, b: Workspace) -> _Step:  # type: ignore[no-untyped-def]
@@ -73,13 +79,7 @@ def _stretch_step_(x1: torch.Tensor, x2: torch.Tensor, p, beta: torch.Tensor, b:
     m = torch.amax(lp, 0, out=b("m", ns))
     e = exp_shifted_(lp.sub_(m))
     tot = torch.sum(e, 0, out=b("tot", ns))
-    e = e.unsqueeze(1)  # k 1 ...
-    a11, a12, a22 = (_weighted_sum(e, v, b(n, xs), b, ks) for n, v in (("a11", p.p11), ("a12", p.p12), ("a22", p.p22)))
-    g1, g2 = _weighted_sum(e, q1, b("g1", xs), b, ks), _weighted_sum(e, q2, b("g2", xs), b, ks)
-    tmp = b("tmp", xs)
-    det = torch.mul(a11, a22, out=b("det", xs)).sub_(torch.mul(a12, a12, out=tmp))
-    s1 = torch.mul(a22, g1, out=b("s1", xs)).sub_(torch.mul(a12, g2, out=tmp)).div_(det)
-    s2 = torch.mul(a11, g2, out=b("s2", xs)).sub_(torch.mul(a12, g1, out=tmp)).div_(det)
+    s1, s2 = _weighted_step_(e.unsqueeze(1), q1, q2, p, b, xs, ks)  # the plain increment, as _step_
     fs = torch.clamp_min(beta, 1.0, out=b("fs", ns))  # the stretch
     c1, c2 = torch.mul(fs, s1, out=b("c1", xs)), torch.mul(fs, s2, out=b("c2", xs))
     y1, y2 = torch.add(x1, c1, out=b("y1", xs)), torch.add(x2, c2, out=b("y2", xs))
