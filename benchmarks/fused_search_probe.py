@@ -19,6 +19,12 @@ starts taken as they are: the floor of everything around the search), and how fa
 commands of the two defaults are apart (different rounding: the modes agree to the search's
 tolerance) and whether they stop alike.
 
+It then times one early (mean-shift) iteration over every start of the default's own search
+(the starts and parameters captured from a call): the eager ``gsc_torch.modes._cols_step``
+against the same increment written for a compiler (:func:`fused_step`: components unrolled, every
+operation elementwise over the points) and compiled by ``torch.compile`` (Inductor, one
+vectorised loop), and how far the two increments are apart.
+
 The package ships no compiled code (its install is pure Python: torch, gpytorch, numpy,
 lightning); the build here takes ~40 s on first use and is cached by torch. Nothing in
 ``gsc_torch`` imports this file.
@@ -176,6 +182,71 @@ def fused_active_set(ext):  # type: ignore[no-untyped-def]
     return search
 
 
+def fused_step(x1, x2, lw, m1, m2, p11, p12, p22):  # type: ignore[no-untyped-def]
+    """One mean-shift increment of ``gsc_torch.modes._cols_step`` for one 2 x 2 block, written for a
+    compiler: the components unrolled (each argument but ``x1, x2 (N)`` a tuple of ``k`` tensors
+    ``(N)``), every operation elementwise over the points, so that ``torch.compile`` makes the
+    whole iteration one vectorised loop (no ``(k x N)`` intermediates; plain ``exp``)."""
+    lps, qs = [], []
+    for k in range(len(lw)):
+        d1, d2 = m1[k] - x1, m2[k] - x2
+        q1, q2 = p11[k] * d1 + p12[k] * d2, p12[k] * d1 + p22[k] * d2
+        lps.append(lw[k] - 0.5 * (d1 * q1 + d2 * q2))
+        qs.append((q1, q2))
+    m = lps[0]
+    for lp in lps[1:]:
+        m = torch.maximum(m, lp)
+    a11 = a12 = a22 = g1 = g2 = torch.zeros_like(x1)
+    for k, lp in enumerate(lps):
+        e = torch.exp(lp - m)
+        a11, a12, a22 = a11 + e * p11[k], a12 + e * p12[k], a22 + e * p22[k]
+        g1, g2 = g1 + e * qs[k][0], g2 + e * qs[k][1]
+    det = a11 * a22 - a12 * a12
+    return (a22 * g1 - a12 * g2) / det, (a11 * g2 - a12 * g1) / det
+
+
+def iteration_costs(default, h, r, tensor_search, budget: float) -> None:  # type: ignore[no-untyped-def]
+    """Time one early (mean-shift) iteration over every start of the default's own search: the
+    eager ``_cols_step`` against :func:`fused_step` compiled by ``torch.compile`` (Inductor)."""
+    import gsc_torch.modes as modes
+
+    box = {}
+
+    def grab(x1, x2, p, gather, **kw):  # type: ignore[no-untyped-def]
+        box.update(x1=x1.clone(), x2=x2.clone(), p=p, repeat=kw["repeat"])
+        return tensor_search(x1, x2, p, gather, **kw)
+
+    modes.cols_active_set_ = grab
+    try:
+        default(h, r)
+    finally:
+        modes.cols_active_set_ = tensor_search
+    x1, x2, R = box["x1"], box["x2"], box["repeat"]
+    p = modes._Cols(*(t.repeat(*([1] * (t.dim() - 1)), R).contiguous() for t in box["p"]))  # one column per start
+    if x1.shape[0] != 1:
+        print("skipped: the fused step covers one 2 x 2 block (D = 2)")
+        return
+    flat = [x1[0], x2[0], p.lw.unbind(0), *(tuple(t[:, 0].unbind(0)) for t in p[1:])]
+    t0 = time.perf_counter()
+    try:
+        compiled = torch.compile(fused_step, fullgraph=True)
+        f1, f2 = compiled(*flat)
+    except Exception as exc:  # noqa: BLE001 - no compiler: nothing to compare
+        print(f"skipped: torch.compile failed ({type(exc).__name__})")
+        return
+    built = time.perf_counter() - t0
+    e1, e2 = modes._cols_step(x1, x2, p)
+    scale = float(torch.maximum(e1.abs(), e2.abs()).max())
+    diff = float(torch.maximum((f1 - e1[0]).abs(), (f2 - e2[0]).abs()).max())
+    secs = time_group({"eager": lambda: modes._cols_step(x1, x2, p), "fused": lambda: compiled(*flat)}, budget)
+    N = x1.shape[-1]
+    print(
+        f"{str(x1.dtype).split('.')[-1]:8s} {N:>8,d} points x {p.lw.shape[0]} components: eager _cols_step {secs['eager'] * 1e3:.2f} ms,"
+        f" torch.compile(fused_step) {secs['fused'] * 1e3:.2f} ms ({secs['eager'] / secs['fused']:.1f}x; {secs['fused'] / N * 1e9:.1f} ns per point;"
+        f" built in {built:.0f} s); max |Δ increment| {diff:.1e} of max {scale:.1e}"
+    )
+
+
 def no_search(x1, x2, p, gather, *, max_iter, tol, newton_after, run, repeat):  # type: ignore[no-untyped-def]
     """The starts returned as they are: what the default costs around its search (its floor)."""
     N = x1.shape[-1]
@@ -233,6 +304,11 @@ def main(argv: list[str] | None = None) -> int:
             f"{dtype:8s} {c * 1e3:14.1f} ms {secs['tensor'] * 1e3:13.1f} ms {secs['fused'] * 1e3:10.1f} ms {secs['none'] * 1e3:7.1f} ms"
             f" {secs['tensor'] / c:16.2f} / {secs['fused'] / c:.2f} / {secs['none'] / c:.2f} {d:16.1e} {str(same):>10s}"
         )
+    print("\n# one early (mean-shift) iteration over every start of the default's search, eager against compiled")
+    for dtype in ("float32", "float64"):
+        h, r = (GaussianMixture(**to_torch(s, dtype, "dense", False)) for s in (hs, rs))
+        with torch.inference_mode():
+            iteration_costs(default, h, r, tensor_search, args.budget)
     return 0
 
 
