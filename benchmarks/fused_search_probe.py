@@ -19,20 +19,23 @@ starts taken as they are: the floor of everything around the search), and how fa
 commands of the two defaults are apart (different rounding: the modes agree to the search's
 tolerance) and whether they stop alike.
 
-It then times one early (mean-shift) iteration over every start of the default's own search
-(the starts and parameters captured from a call): the eager ``gsc_torch.modes._cols_step``
-against the same increment written for a compiler (:func:`fused_step`: components unrolled, every
-operation elementwise over the points) and compiled by ``torch.compile`` (Inductor, one
-vectorised loop), and how far the two increments are apart.
+It swaps in a second stand-in written in plain torch for a compiler: the same iteration with the
+components unrolled and every operation elementwise over the points (:func:`fused_iterations`),
+compiled by ``torch.compile(dynamic=True)`` (Inductor: one vectorised loop per call), the early
+iterations in one call over every start, then 4 late iterations per call over the points still
+moving, compacted between calls. It needs a compiler at run time, not in the package; its first
+call compiles (~45 s, ~10 s from Inductor's cache).
 
 The package ships no compiled code (its install is pure Python: torch, gpytorch, numpy,
-lightning); the build here takes ~40 s on first use and is cached by torch. Nothing in
+lightning); the C++ build takes ~40 s on first use and is cached by torch (without a compiler
+both stand-ins are skipped with the reason). Nothing in
 ``gsc_torch`` imports this file.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import time
@@ -182,69 +185,118 @@ def fused_active_set(ext):  # type: ignore[no-untyped-def]
     return search
 
 
-def fused_step(x1, x2, lw, m1, m2, p11, p12, p22):  # type: ignore[no-untyped-def]
-    """One mean-shift increment of ``gsc_torch.modes._cols_step`` for one 2 x 2 block, written for a
-    compiler: the components unrolled (each argument but ``x1, x2 (N)`` a tuple of ``k`` tensors
-    ``(N)``), every operation elementwise over the points, so that ``torch.compile`` makes the
-    whole iteration one vectorised loop (no ``(k x N)`` intermediates; plain ``exp``)."""
-    lps, qs = [], []
+def _terms(x1, x2, P):  # type: ignore[no-untyped-def]
+    """Per component ``k``: the log weight times density at ``x`` (less the constant), the
+    precision-weighted residuals, and their maximum over ``k`` (every tensor ``(N)``)."""
+    lw, m1, m2, p11, p12, p22 = P
+    lps, q1s, q2s = [], [], []
     for k in range(len(lw)):
         d1, d2 = m1[k] - x1, m2[k] - x2
         q1, q2 = p11[k] * d1 + p12[k] * d2, p12[k] * d1 + p22[k] * d2
         lps.append(lw[k] - 0.5 * (d1 * q1 + d2 * q2))
-        qs.append((q1, q2))
+        q1s.append(q1)
+        q2s.append(q2)
     m = lps[0]
     for lp in lps[1:]:
         m = torch.maximum(m, lp)
-    a11 = a12 = a22 = g1 = g2 = torch.zeros_like(x1)
-    for k, lp in enumerate(lps):
-        e = torch.exp(lp - m)
-        a11, a12, a22 = a11 + e * p11[k], a12 + e * p12[k], a22 + e * p22[k]
-        g1, g2 = g1 + e * qs[k][0], g2 + e * qs[k][1]
-    det = a11 * a22 - a12 * a12
-    return (a22 * g1 - a12 * g2) / det, (a11 * g2 - a12 * g1) / det
+    return lps, q1s, q2s, m
 
 
-def iteration_costs(default, h, r, tensor_search, budget: float) -> None:  # type: ignore[no-untyped-def]
-    """Time one early (mean-shift) iteration over every start of the default's own search: the
-    eager ``_cols_step`` against :func:`fused_step` compiled by ``torch.compile`` (Inductor)."""
-    import gsc_torch.modes as modes
+def _gathered(col, rows):  # type: ignore[no-untyped-def]
+    return tuple(tuple(t[col] for t in r) for r in rows)
 
-    box = {}
 
-    def grab(x1, x2, p, gather, **kw):  # type: ignore[no-untyped-def]
-        box.update(x1=x1.clone(), x2=x2.clone(), p=p, repeat=kw["repeat"])
-        return tensor_search(x1, x2, p, gather, **kw)
+def fused_iterations(x1, x2, beta, active, col, rows, steps: int, late: bool, tol: float):  # type: ignore[no-untyped-def]
+    """``steps`` iterations of ``gsc_torch.modes._cols_search`` (one 2 x 2 block) for the points
+    ``x1, x2 (N)``, written for a compiler: the components unrolled (``rows``: the six parameter
+    tensors of ``_Cols``, each a tuple of ``k`` rows ``(Q)``, read at the columns ``col (N)``),
+    every operation elementwise over the points, so that ``torch.compile`` makes each iteration
+    one vectorised loop. ``late``: the safeguarded Newton / stretched steps and their step
+    control, else plain mean-shift; the stopping rule as the tensor search's (plain ``exp``).
+    Returns the points, ``beta``, which still move and the iterations each took."""
+    P = _gathered(col, rows)
+    lw, m1, m2, p11, p12, p22 = P
+    cnt = torch.zeros_like(x1, dtype=torch.int64)
+    for _ in range(steps):
+        lps, q1s, q2s, m = _terms(x1, x2, P)
+        es = [torch.exp(lp - m) for lp in lps]
+        tot = es[0]
+        for e in es[1:]:
+            tot = tot + e
+        rs = [e / tot for e in es] if late else es
+        a11, a12, a22 = (sum(r * t for r, t in zip(rs, pk)) for pk in (p11, p12, p22))
+        g1, g2 = (sum(r * q for r, q in zip(rs, qk)) for qk in (q1s, q2s))
+        det = a11 * a22 - a12 * a12
+        s1, s2 = (a22 * g1 - a12 * g2) / det, (a11 * g2 - a12 * g1) / det
+        c1, c2 = s1, s2
+        if late:
+            h11 = a11 + g1 * g1 - sum(r * q * q for r, q in zip(rs, q1s))
+            h12 = a12 + g1 * g2 - sum(r * q * w for r, q, w in zip(rs, q1s, q2s))
+            h22 = a22 + g2 * g2 - sum(r * w * w for r, w in zip(rs, q2s))
+            hdet = h11 * h22 - h12 * h12
+            nd = (h11 > 0) & (hdet > 0)
+            damp, stretch = beta.clamp_max(1.0), beta.clamp_min(1.0)
+            c1 = torch.where(nd, (h22 * g1 - h12 * g2) / hdet * damp, stretch * s1)
+            c2 = torch.where(nd, (h11 * g2 - h12 * g1) / hdet * damp, stretch * s2)
+            lpn, _, _, _ = _terms(x1 + c1, x2 + c2, P)
+            totn = torch.exp(lpn[0] - m)
+            for lp in lpn[1:]:
+                totn = totn + torch.exp(lp - m)
+            climbs = totn >= tot
+            up = torch.where(nd, (2.0 * damp).clamp_max(1.0), (2.0 * stretch).clamp_max(1024.0))
+            down = torch.where(nd, (0.5 * damp).clamp_min(2.0**-10), (0.5 * stretch).clamp_min(1.0))
+            beta = torch.where(active, torch.where(climbs, up, down), beta)
+            c1, c2 = torch.where(climbs, c1, s1), torch.where(climbs, c2, s2)
+        moved = torch.maximum(s1.abs(), s2.abs()) > tol * (1.0 + torch.maximum((x1 + s1).abs(), (x2 + s2).abs()))
+        x1, x2 = torch.where(active, x1 + c1, x1), torch.where(active, x2 + c2, x2)
+        cnt = cnt + active
+        active = active & moved
+    return x1, x2, beta, active, cnt
 
-    modes.cols_active_set_ = grab
-    try:
-        default(h, r)
-    finally:
-        modes.cols_active_set_ = tensor_search
-    x1, x2, R = box["x1"], box["x2"], box["repeat"]
-    p = modes._Cols(*(t.repeat(*([1] * (t.dim() - 1)), R).contiguous() for t in box["p"]))  # one column per start
-    if x1.shape[0] != 1:
-        print("skipped: the fused step covers one 2 x 2 block (D = 2)")
-        return
-    flat = [x1[0], x2[0], p.lw.unbind(0), *(tuple(t[:, 0].unbind(0)) for t in p[1:])]
-    t0 = time.perf_counter()
-    try:
-        compiled = torch.compile(fused_step, fullgraph=True)
-        f1, f2 = compiled(*flat)
-    except Exception as exc:  # noqa: BLE001 - no compiler: nothing to compare
-        print(f"skipped: torch.compile failed ({type(exc).__name__})")
-        return
-    built = time.perf_counter() - t0
-    e1, e2 = modes._cols_step(x1, x2, p)
-    scale = float(torch.maximum(e1.abs(), e2.abs()).max())
-    diff = float(torch.maximum((f1 - e1[0]).abs(), (f2 - e2[0]).abs()).max())
-    secs = time_group({"eager": lambda: modes._cols_step(x1, x2, p), "fused": lambda: compiled(*flat)}, budget)
-    N = x1.shape[-1]
-    print(
-        f"{str(x1.dtype).split('.')[-1]:8s} {N:>8,d} points x {p.lw.shape[0]} components: eager _cols_step {secs['eager'] * 1e3:.2f} ms,"
-        f" torch.compile(fused_step) {secs['fused'] * 1e3:.2f} ms ({secs['eager'] / secs['fused']:.1f}x; {secs['fused'] / N * 1e9:.1f} ns per point;"
-        f" built in {built:.0f} s); max |Δ increment| {diff:.1e} of max {scale:.1e}"
-    )
+
+def fused_log_prob(x1, x2, col, rows):  # type: ignore[no-untyped-def]
+    """``gsc_torch.modes._cols_log_prob`` for one 2 x 2 block, written as :func:`fused_iterations`."""
+    lps, _, _, m = _terms(x1, x2, _gathered(col, rows))
+    tot = torch.exp(lps[0] - m)
+    for lp in lps[1:]:
+        tot = tot + torch.exp(lp - m)
+    return tot.log() + m - math.log(2.0 * math.pi)
+
+
+def inductor_active_set(late_steps: int = 4):  # type: ignore[no-untyped-def]
+    """A stand-in for ``gsc_torch._inplace.cols_active_set_`` in plain torch, compiled: the early
+    iterations in one call of :func:`fused_iterations` over every point, then ``late_steps`` at a
+    time over the points still moving (compacted between calls); ``torch.compile(dynamic=True)``
+    (Inductor), so one program serves every working-set size."""
+    step = torch.compile(fused_iterations, fullgraph=True, dynamic=True)
+    log_prob = torch.compile(fused_log_prob, fullgraph=True, dynamic=True)
+
+    def search(x1, x2, p, gather, *, max_iter, tol, newton_after, run, repeat):  # type: ignore[no-untyped-def]
+        if x1.shape[0] != 1:
+            raise NotImplementedError("the probe covers one 2 x 2 block (D = 2)")
+        N = x1.shape[-1]
+        Q = N // repeat
+        rows = (tuple(p.lw.unbind(0)), *(tuple(t[:, 0].unbind(0)) for t in p[1:]))
+        out1, out2 = x1[0].clone(), x2[0].clone()
+        counts = torch.zeros(N, dtype=torch.int64)
+        work = torch.arange(N) if run is None else run.nonzero().squeeze(-1)
+        w1, w2 = out1[work], out2[work]
+        beta, active = torch.ones_like(w1), torch.ones_like(w1, dtype=torch.bool)
+        it = 0
+        while it < max_iter and work.numel():
+            late = it >= newton_after
+            steps = min(late_steps if late else newton_after - it, max_iter - it)
+            w1, w2, beta, active, cnt = step(w1, w2, beta, active, work % Q, rows, steps, late, tol)
+            it += steps
+            out1[work], out2[work] = w1, w2
+            counts.index_add_(0, work, cnt)
+            keep = active.nonzero().squeeze(-1)
+            work, w1, w2, beta = work[keep], w1[keep], w2[keep], beta[keep]
+            active = torch.ones_like(w1, dtype=torch.bool)
+        lp = log_prob(out1, out2, torch.arange(N) % Q, rows)
+        return out1[None], out2[None], lp, counts
+
+    return search
 
 
 def no_search(x1, x2, p, gather, *, max_iter, tol, newton_after, run, repeat):  # type: ignore[no-untyped-def]
@@ -262,18 +314,15 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     warnings.simplefilter("ignore")
     ext = build()
-    if ext is None:
-        return 0
     import gsc_torch.modes as modes
     from gsc_torch import GaussianMixture, GSCArbiter
 
-    tensor_search, fused = modes.cols_active_set_, fused_active_set(ext)
+    tensor_search = modes.cols_active_set_
+    searches = {"C++": fused_active_set(ext)} if ext is not None else {}
+    searches["Inductor"] = inductor_active_set()
     coef, default = GSCArbiter(argmax="coefficient"), GSCArbiter()
     print(f"# torch {torch.__version__}, 1 thread; B = {args.batch}, 4x4 mixtures, D = 2 (bench_core's problems)")
-    print(
-        f"{'dtype':8s} {'coefficient rule':>17s} {'default, tensor':>16s} {'default, C++':>13s} {'no search':>10s}"
-        f" {'÷ coef (tensor / C++ / none)':>29s} {'max |Δ command|':>16s} {'same stops':>10s}"
-    )
+    print("# time per call (median); ÷ coef: that time / the coefficient rule's; Δ: max |command - the tensor search's|")
     hs, rs = make_problems(args.seed, args.batch, 4, 4, 2)
     for dtype in ("float32", "float64"):
         h, r = (GaussianMixture(**to_torch(s, dtype, "dense", False)) for s in (hs, rs))
@@ -289,26 +338,29 @@ def main(argv: list[str] | None = None) -> int:
             return call
 
         with torch.inference_mode():
-            a, b = with_search(tensor_search)(), with_search(fused)()
-            fns = {
-                "coef": lambda: coef(h, r),
-                "tensor": with_search(tensor_search),
-                "fused": with_search(fused),
-                "none": with_search(no_search),
-            }
+            want = with_search(tensor_search)()
+            got, first = {}, {}
+            for name, fn in list(searches.items()):
+                t0 = time.perf_counter()
+                try:
+                    got[name] = with_search(fn)()
+                except Exception as exc:  # noqa: BLE001 - Inductor without a compiler: skip its column
+                    print(f"# {name} search skipped ({type(exc).__name__}: {str(exc).splitlines()[0][:160]})")
+                    del searches[name]
+                    continue
+                first[name] = time.perf_counter() - t0
+            fns = {"coef": lambda: coef(h, r), "tensor": with_search(tensor_search)}
+            fns.update({name: with_search(fn) for name, fn in searches.items()})
+            fns["no search"] = with_search(no_search)
             secs = time_group(fns, args.budget)
-        d = float((a.command - b.command).abs().max())
-        same = bool(torch.equal(a.stop, b.stop))
         c = secs["coef"]
-        print(
-            f"{dtype:8s} {c * 1e3:14.1f} ms {secs['tensor'] * 1e3:13.1f} ms {secs['fused'] * 1e3:10.1f} ms {secs['none'] * 1e3:7.1f} ms"
-            f" {secs['tensor'] / c:16.2f} / {secs['fused'] / c:.2f} / {secs['none'] / c:.2f} {d:16.1e} {str(same):>10s}"
-        )
-    print("\n# one early (mean-shift) iteration over every start of the default's search, eager against compiled")
-    for dtype in ("float32", "float64"):
-        h, r = (GaussianMixture(**to_torch(s, dtype, "dense", False)) for s in (hs, rs))
-        with torch.inference_mode():
-            iteration_costs(default, h, r, tensor_search, args.budget)
+        parts = [f"coefficient rule {c * 1e3:.1f} ms", f"default: tensor search {secs['tensor'] * 1e3:.1f} ms ({secs['tensor'] / c:.2f})"]
+        for name in searches:
+            d = float((got[name].command - want.command).abs().max())
+            same = "same stops" if torch.equal(got[name].stop, want.stop) else "STOPS DIFFER"
+            parts.append(f"{name} {secs[name] * 1e3:.1f} ms ({secs[name] / c:.2f}; Δ {d:.1e}, {same}; first call {first[name]:.0f} s)")
+        parts.append(f"no search {secs['no search'] * 1e3:.1f} ms ({secs['no search'] / c:.2f})")
+        print(f"{dtype}: " + "; ".join(parts))
     return 0
 
 
