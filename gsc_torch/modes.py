@@ -28,14 +28,18 @@ none moves; without autograd the 2 x 2 search writes its intermediates into buff
 iterations (:mod:`gsc_torch._inplace`: the same values, fewer page faults). Under
 ``torch.compile`` / ``torch.export`` the same iteration runs as a ``while_loop`` over all points
 with a convergence mask (a converged point is frozen, exactly as the active set drops it; the early
-and the late iterations are two loops), so the default arbiter compiles with ``fullgraph=True``,
-exports and packages with AOTInductor, giving the eager result.
+and the late iterations are two loops; for one 2 x 2 block the iteration is written with its
+components unrolled, :func:`_unrolled_advance`, one fused loop once compiled), so the default
+arbiter compiles with ``fullgraph=True``, exports and packages with AOTInductor, giving the eager
+result.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
+import operator
 from typing import Callable, Iterator, NamedTuple
 
 import torch
@@ -668,10 +672,59 @@ def _cols_advance(x1: torch.Tensor, x2: torch.Tensor, p: _Cols, beta: torch.Tens
     """One iteration's increments ``s1, s2`` (taken), ``m1, m2`` (mean-shift: the stopping rule
     reads these) and the next ``beta``; ``late`` (past ``_NEWTON_AFTER`` iterations):
     :func:`_cols_newton_step` for one block, :func:`_cols_stretch_step` for several."""
+    if x1.shape[0] == 1 and _is_tracing():
+        return _unrolled_advance(x1, x2, p, beta, late)
     if late:
         return (_cols_newton_step if x1.shape[0] == 1 else _cols_stretch_step)(x1, x2, p, beta)
     s1, s2 = _cols_step(x1, x2, p)
     return s1, s2, beta, s1, s2
+
+
+def _unrolled_advance(x1: torch.Tensor, x2: torch.Tensor, p: _Cols, beta: torch.Tensor, late: bool) -> tuple[torch.Tensor, ...]:
+    """:func:`_cols_advance` for one 2 x 2 block, traced: the same increments with the
+    components unrolled, so that every operation is elementwise over the points and the compiler
+    makes the iteration one loop (the ``(k x N)`` form stores its terms between loops)."""
+    y1, y2 = x1[0], x2[0]
+    K = p.lw.shape[0]
+    rows = [(p.lw[k], p.m1[k, 0], p.m2[k, 0], p.p11[k, 0], p.p12[k, 0], p.p22[k, 0]) for k in range(K)]
+
+    def terms(z1: torch.Tensor, z2: torch.Tensor) -> tuple[list[torch.Tensor], list[torch.Tensor], list[torch.Tensor]]:
+        lps, q1s, q2s = [], [], []
+        for lw, m1, m2, p11, p12, p22 in rows:
+            d1, d2 = m1 - z1, m2 - z2
+            q1, q2 = p11 * d1 + p12 * d2, p12 * d1 + p22 * d2
+            lps.append(lw - 0.5 * (d1 * q1 + d2 * q2))
+            q1s.append(q1)
+            q2s.append(q2)
+        return lps, q1s, q2s
+
+    def total(ts: list[torch.Tensor]) -> torch.Tensor:
+        return functools.reduce(operator.add, ts)
+
+    lps, q1s, q2s = terms(y1, y2)
+    m = functools.reduce(torch.maximum, lps)
+    es = [torch.exp(lp - m) for lp in lps]
+    if late:
+        tot = total(es)
+        es = [e / tot for e in es]  # normalised, as _cols_newton_step
+    a11, a12, a22 = (total([e * r[j] for e, r in zip(es, rows)]) for j in (3, 4, 5))
+    rq1, rq2 = [e * q for e, q in zip(es, q1s)], [e * q for e, q in zip(es, q2s)]
+    g1, g2 = total(rq1), total(rq2)
+    det = a11 * a22 - a12 * a12
+    s1, s2 = (a22 * g1 - a12 * g2) / det, (a11 * g2 - a12 * g1) / det
+    if not late:
+        return s1[None], s2[None], beta, s1[None], s2[None]
+    h11 = a11 + g1 * g1 - total([r * q for r, q in zip(rq1, q1s)])
+    h12 = a12 + g1 * g2 - total([r * q for r, q in zip(rq1, q2s)])
+    h22 = a22 + g2 * g2 - total([r * q for r, q in zip(rq2, q2s)])
+    hdet = h11 * h22 - h12 * h12
+    nd = (h11 > 0) & (hdet > 0)
+    damp, stretch = _step_scales(beta)
+    c1 = torch.where(nd, (h22 * g1 - h12 * g2) / hdet * damp, stretch * s1)
+    c2 = torch.where(nd, (h11 * g2 - h12 * g1) / hdet * damp, stretch * s2)
+    climbs = total([torch.exp(lp - m) for lp in terms(y1 + c1, y2 + c2)[0]]) >= tot
+    c1, c2 = torch.where(climbs, c1, s1), torch.where(climbs, c2, s2)
+    return c1[None], c2[None], _next_beta(beta, nd, climbs), s1[None], s2[None]
 
 
 def _cols_search(

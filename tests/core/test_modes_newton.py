@@ -158,3 +158,30 @@ def test_several_2x2_blocks_take_stretched_steps_and_reach_the_modes(monkeypatch
     scale = 1.0 + (slow.modes - origin.unsqueeze(-2)).abs().amax(-1)
     assert float(((fast.modes - slow.modes).abs().amax(-1) / scale).max()) < 1e-6
     assert bool((fast.log_prob >= slow.log_prob - 1e-10).all())
+
+
+@pytest.mark.parametrize("late", [False, True])
+def test_unrolled_traced_step_equals_the_eager_step(late: bool) -> None:
+    """The traced 2 x 2 iteration, written with the components unrolled (one fused loop when
+    compiled), against the eager ``(k x N)`` iteration on the same points: the same increments,
+    step control and mean-shift increments (the stopping rule's), Newton and stretched steps both."""
+    torch.manual_seed(0)
+    k, N = 4, 4096
+    c = torch.randn(k, 1, N, 2, 2, dtype=torch.float64)
+    cov = c @ c.mT + 0.05 * torch.eye(2, dtype=torch.float64)
+    p = modes._cols_params(
+        torch.log_softmax(torch.randn(k, N, dtype=torch.float64), 0),
+        torch.randn(k, 1, N, dtype=torch.float64),
+        torch.randn(k, 1, N, dtype=torch.float64),
+        cov[..., 0, 0],
+        cov[..., 0, 1],
+        cov[..., 1, 1],
+    )
+    x1, x2 = 1.5 * torch.randn(1, N, dtype=torch.float64), 1.5 * torch.randn(1, N, dtype=torch.float64)
+    beta = 2.0 ** torch.randint(-3, 4, (N,)).double()  # damped Newton steps and stretches alike
+    want = modes._cols_advance(x1, x2, p, beta, late)  # eagerly: the (k x N) form
+    got = modes._unrolled_advance(x1, x2, p, beta, late)
+    for name, g, w in zip(("s1", "s2", "beta", "m1", "m2"), got, want):
+        torch.testing.assert_close(g, w, rtol=1e-9, atol=1e-12, msg=name)
+    if late:  # both kinds of candidate taken and refused on these points
+        assert 0 < int((got[2] > beta).sum()) < N
