@@ -24,7 +24,7 @@ components unrolled and every operation elementwise over the points (:func:`fuse
 compiled by ``torch.compile(dynamic=True)`` (Inductor: one vectorised loop per call), the early
 iterations in one call over every start, then 4 late iterations per call over the points still
 moving, compacted between calls. It needs a compiler at run time, not in the package; its first
-call compiles (~45 s, ~10 s from Inductor's cache).
+call compiles (~1-2 min, ~10 s from Inductor's cache).
 
 The package ships no compiled code (its install is pure Python: torch, gpytorch, numpy,
 lightning); the C++ build takes ~40 s on first use and is cached by torch (without a compiler
@@ -35,7 +35,6 @@ both stand-ins are skipped with the reason). Nothing in
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import sys
 import time
@@ -185,82 +184,32 @@ def fused_active_set(ext):  # type: ignore[no-untyped-def]
     return search
 
 
-def _terms(x1, x2, P):  # type: ignore[no-untyped-def]
-    """Per component ``k``: the log weight times density at ``x`` (less the constant), the
-    precision-weighted residuals, and their maximum over ``k`` (every tensor ``(N)``)."""
-    lw, m1, m2, p11, p12, p22 = P
-    lps, q1s, q2s = [], [], []
-    for k in range(len(lw)):
-        d1, d2 = m1[k] - x1, m2[k] - x2
-        q1, q2 = p11[k] * d1 + p12[k] * d2, p12[k] * d1 + p22[k] * d2
-        lps.append(lw[k] - 0.5 * (d1 * q1 + d2 * q2))
-        q1s.append(q1)
-        q2s.append(q2)
-    m = lps[0]
-    for lp in lps[1:]:
-        m = torch.maximum(m, lp)
-    return lps, q1s, q2s, m
+def fused_iterations(x1, x2, beta, active, col, p, steps: int, late: bool, tol: float):  # type: ignore[no-untyped-def]
+    """``steps`` masked iterations of ``gsc_torch.modes._cols_search`` for one 2 x 2 block: the
+    points ``x1, x2 (N)``, each reading the columns ``col (N)`` of the parameters ``p`` (a
+    ``modes._Cols``), through the package's traced iteration (``modes._unrolled_advance``: the
+    components unrolled, every operation elementwise over the points), so that ``torch.compile``
+    makes each iteration one loop. Returns the points, ``beta``, which still move and the
+    iterations each took."""
+    from gsc_torch import modes
 
-
-def _gathered(col, rows):  # type: ignore[no-untyped-def]
-    return tuple(tuple(t[col] for t in r) for r in rows)
-
-
-def fused_iterations(x1, x2, beta, active, col, rows, steps: int, late: bool, tol: float):  # type: ignore[no-untyped-def]
-    """``steps`` iterations of ``gsc_torch.modes._cols_search`` (one 2 x 2 block) for the points
-    ``x1, x2 (N)``, written for a compiler: the components unrolled (``rows``: the six parameter
-    tensors of ``_Cols``, each a tuple of ``k`` rows ``(Q)``, read at the columns ``col (N)``),
-    every operation elementwise over the points, so that ``torch.compile`` makes each iteration
-    one vectorised loop. ``late``: the safeguarded Newton / stretched steps and their step
-    control, else plain mean-shift; the stopping rule as the tensor search's (plain ``exp``).
-    Returns the points, ``beta``, which still move and the iterations each took."""
-    P = _gathered(col, rows)
-    lw, m1, m2, p11, p12, p22 = P
+    q = type(p)(*(t[..., col] for t in p))
+    y1, y2 = x1[None], x2[None]
     cnt = torch.zeros_like(x1, dtype=torch.int64)
     for _ in range(steps):
-        lps, q1s, q2s, m = _terms(x1, x2, P)
-        es = [torch.exp(lp - m) for lp in lps]
-        tot = es[0]
-        for e in es[1:]:
-            tot = tot + e
-        rs = [e / tot for e in es] if late else es
-        a11, a12, a22 = (sum(r * t for r, t in zip(rs, pk)) for pk in (p11, p12, p22))
-        g1, g2 = (sum(r * q for r, q in zip(rs, qk)) for qk in (q1s, q2s))
-        det = a11 * a22 - a12 * a12
-        s1, s2 = (a22 * g1 - a12 * g2) / det, (a11 * g2 - a12 * g1) / det
-        c1, c2 = s1, s2
-        if late:
-            h11 = a11 + g1 * g1 - sum(r * q * q for r, q in zip(rs, q1s))
-            h12 = a12 + g1 * g2 - sum(r * q * w for r, q, w in zip(rs, q1s, q2s))
-            h22 = a22 + g2 * g2 - sum(r * w * w for r, w in zip(rs, q2s))
-            hdet = h11 * h22 - h12 * h12
-            nd = (h11 > 0) & (hdet > 0)
-            damp, stretch = beta.clamp_max(1.0), beta.clamp_min(1.0)
-            c1 = torch.where(nd, (h22 * g1 - h12 * g2) / hdet * damp, stretch * s1)
-            c2 = torch.where(nd, (h11 * g2 - h12 * g1) / hdet * damp, stretch * s2)
-            lpn, _, _, _ = _terms(x1 + c1, x2 + c2, P)
-            totn = torch.exp(lpn[0] - m)
-            for lp in lpn[1:]:
-                totn = totn + torch.exp(lp - m)
-            climbs = totn >= tot
-            up = torch.where(nd, (2.0 * damp).clamp_max(1.0), (2.0 * stretch).clamp_max(1024.0))
-            down = torch.where(nd, (0.5 * damp).clamp_min(2.0**-10), (0.5 * stretch).clamp_min(1.0))
-            beta = torch.where(active, torch.where(climbs, up, down), beta)
-            c1, c2 = torch.where(climbs, c1, s1), torch.where(climbs, c2, s2)
-        moved = torch.maximum(s1.abs(), s2.abs()) > tol * (1.0 + torch.maximum((x1 + s1).abs(), (x2 + s2).abs()))
-        x1, x2 = torch.where(active, x1 + c1, x1), torch.where(active, x2 + c2, x2)
+        s1, s2, beta, m1, m2 = modes._unrolled_advance(y1, y2, q, beta, late)
+        moved = modes._cols_moving(y1 + m1, y2 + m2, m1, m2, tol)
+        y1, y2 = torch.where(active, y1 + s1, y1), torch.where(active, y2 + s2, y2)
         cnt = cnt + active
         active = active & moved
-    return x1, x2, beta, active, cnt
+    return y1[0], y2[0], beta, active, cnt
 
 
-def fused_log_prob(x1, x2, col, rows):  # type: ignore[no-untyped-def]
-    """``gsc_torch.modes._cols_log_prob`` for one 2 x 2 block, written as :func:`fused_iterations`."""
-    lps, _, _, m = _terms(x1, x2, _gathered(col, rows))
-    tot = torch.exp(lps[0] - m)
-    for lp in lps[1:]:
-        tot = tot + torch.exp(lp - m)
-    return tot.log() + m - math.log(2.0 * math.pi)
+def fused_log_prob(x1, x2, col, p):  # type: ignore[no-untyped-def]
+    """``gsc_torch.modes._cols_log_prob`` of the points ``x1, x2 (N)`` at the columns ``col`` of ``p``."""
+    from gsc_torch import modes
+
+    return modes._cols_log_prob(x1[None], x2[None], type(p)(*(t[..., col] for t in p)))
 
 
 def inductor_active_set(late_steps: int = 4):  # type: ignore[no-untyped-def]
@@ -276,7 +225,6 @@ def inductor_active_set(late_steps: int = 4):  # type: ignore[no-untyped-def]
             raise NotImplementedError("the probe covers one 2 x 2 block (D = 2)")
         N = x1.shape[-1]
         Q = N // repeat
-        rows = (tuple(p.lw.unbind(0)), *(tuple(t[:, 0].unbind(0)) for t in p[1:]))
         out1, out2 = x1[0].clone(), x2[0].clone()
         counts = torch.zeros(N, dtype=torch.int64)
         work = torch.arange(N) if run is None else run.nonzero().squeeze(-1)
@@ -286,14 +234,14 @@ def inductor_active_set(late_steps: int = 4):  # type: ignore[no-untyped-def]
         while it < max_iter and work.numel():
             late = it >= newton_after
             steps = min(late_steps if late else newton_after - it, max_iter - it)
-            w1, w2, beta, active, cnt = step(w1, w2, beta, active, work % Q, rows, steps, late, tol)
+            w1, w2, beta, active, cnt = step(w1, w2, beta, active, work % Q, p, steps, late, tol)
             it += steps
             out1[work], out2[work] = w1, w2
             counts.index_add_(0, work, cnt)
             keep = active.nonzero().squeeze(-1)
             work, w1, w2, beta = work[keep], w1[keep], w2[keep], beta[keep]
             active = torch.ones_like(w1, dtype=torch.bool)
-        lp = log_prob(out1, out2, torch.arange(N) % Q, rows)
+        lp = log_prob(out1, out2, torch.arange(N) % Q, p)
         return out1[None], out2[None], lp, counts
 
     return search

@@ -40,7 +40,7 @@ import contextlib
 import functools
 import math
 import operator
-from typing import Callable, Iterator, NamedTuple
+from typing import Callable, Iterator, NamedTuple, Sequence, TypeVar
 
 import torch
 
@@ -49,6 +49,8 @@ from .linalg import LOG_2PI, _is_tracing, block_half_log_det, cholesky_solve, ex
 from .mixture import GaussianMixture
 
 __all__ = ["ModeSearchResult", "find_modes", "record_iterations"]
+
+_T = TypeVar("_T", float, torch.Tensor)  # a coordinate: a Python float or a tensor of points
 
 # Mean-shift iterations before the points still moving (the slow ones) switch to accelerated steps:
 # safeguarded Newton (one 2 x 2 block in closed form, general blocks over all D coordinates), else
@@ -680,6 +682,21 @@ def _cols_advance(x1: torch.Tensor, x2: torch.Tensor, p: _Cols, beta: torch.Tens
     return s1, s2, beta, s1, s2
 
 
+def _component_terms(x1: _T, x2: _T, comps: Sequence[Sequence[_T]]) -> tuple[list[_T], list[_T], list[_T]]:
+    """Per component ``(lw, m1, m2, p11, p12, p22)`` of a 2-D mixture (log weight minus half
+    log-determinant, mean, precision): the term ``lw - d^T P d / 2`` at ``x`` (``d = μ - x``) and
+    the precision-weighted residuals ``P d``; Python floats (:func:`_scalar_search`) or tensors of
+    points, each component's own (:func:`_unrolled_advance`): elementwise arithmetic only."""
+    lps, q1s, q2s = [], [], []
+    for lw, m1, m2, p11, p12, p22 in comps:
+        d1, d2 = m1 - x1, m2 - x2
+        q1, q2 = p11 * d1 + p12 * d2, p12 * d1 + p22 * d2
+        lps.append(lw - 0.5 * (d1 * q1 + d2 * q2))
+        q1s.append(q1)
+        q2s.append(q2)
+    return lps, q1s, q2s
+
+
 def _unrolled_advance(x1: torch.Tensor, x2: torch.Tensor, p: _Cols, beta: torch.Tensor, late: bool) -> tuple[torch.Tensor, ...]:
     """:func:`_cols_advance` for one 2 x 2 block, traced: the same increments with the
     components unrolled, so that every operation is elementwise over the points and the compiler
@@ -687,16 +704,7 @@ def _unrolled_advance(x1: torch.Tensor, x2: torch.Tensor, p: _Cols, beta: torch.
     y1, y2 = x1[0], x2[0]
     K = p.lw.shape[0]
     rows = [(p.lw[k], p.m1[k, 0], p.m2[k, 0], p.p11[k, 0], p.p12[k, 0], p.p22[k, 0]) for k in range(K)]
-
-    def terms(z1: torch.Tensor, z2: torch.Tensor) -> tuple[list[torch.Tensor], list[torch.Tensor], list[torch.Tensor]]:
-        lps, q1s, q2s = [], [], []
-        for lw, m1, m2, p11, p12, p22 in rows:
-            d1, d2 = m1 - z1, m2 - z2
-            q1, q2 = p11 * d1 + p12 * d2, p12 * d1 + p22 * d2
-            lps.append(lw - 0.5 * (d1 * q1 + d2 * q2))
-            q1s.append(q1)
-            q2s.append(q2)
-        return lps, q1s, q2s
+    terms = functools.partial(_component_terms, comps=rows)
 
     def total(ts: list[torch.Tensor]) -> torch.Tensor:
         return functools.reduce(operator.add, ts)
@@ -877,13 +885,7 @@ def _scalar_search(
     exp, log = math.exp, math.log
 
     def terms(x1: float, x2: float) -> tuple[list[float], list[float], list[float], float]:
-        lps, q1s, q2s = [], [], []
-        for lw, m1, m2, p11, p12, p22 in comps:
-            d1, d2 = m1 - x1, m2 - x2
-            q1, q2 = p11 * d1 + p12 * d2, p12 * d1 + p22 * d2
-            lps.append(lw - 0.5 * (d1 * q1 + d2 * q2))
-            q1s.append(q1)
-            q2s.append(q2)
+        lps, q1s, q2s = _component_terms(x1, x2, comps)
         return lps, q1s, q2s, max(lps)
 
     def total(lps: list[float], m: float) -> float:

@@ -183,5 +183,5 @@ def test_unrolled_traced_step_equals_the_eager_step(late: bool) -> None:
     got = modes._unrolled_advance(x1, x2, p, beta, late)
     for name, g, w in zip(("s1", "s2", "beta", "m1", "m2"), got, want):
         torch.testing.assert_close(g, w, rtol=1e-9, atol=1e-12, msg=name)
-    if late:  # both kinds of candidate taken and refused on these points
+    if late:  # candidates that climb (beta grows) and candidates that do not, on these points
         assert 0 < int((got[2] > beta).sum()) < N
