@@ -74,10 +74,11 @@ def scaled_mixture(mixture, theta: torch.Tensor):
     dt = mixture.loc.dtype
     logits = (mixture.log_weights.to(torch.float64)[..., None] + log_pi).reshape(B, K * S)
     loc = mixture.loc[:, :, None].expand(B, K, S, -1).reshape(B, K * S, -1)
-    cov = (mixture.block_covariance[:, :, None].to(torch.float64) * c[:, None, None, None]).reshape(
-        B, K * S, *mixture.block_covariance.shape[-3:]
+    # the factor of c Sigma is sqrt(c) L, exactly (refactorising c Sigma fails for a tiny fitted c)
+    tril = (mixture.block_scale_tril[:, :, None].to(torch.float64) * c.sqrt()[:, None, None, None]).reshape(
+        B, K * S, *mixture.block_scale_tril.shape[-3:]
     )
-    return GaussianMixture(logits.to(dt), loc, block_covariance=cov.to(dt), validate_args=False)
+    return GaussianMixture(logits.to(dt), loc, block_scale_tril=tril.to(dt), validate_args=False)
 
 
 def predict_chunks(model, obs: torch.Tensor, horizon: int, chunk: int):
