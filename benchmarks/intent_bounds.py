@@ -51,18 +51,15 @@ def best_of_k(offsets: torch.Tensor, heading_resid: torch.Tensor, speed: torch.T
     return err.mean(-1).min(-1).values, err[..., -1].min(-1).values
 
 
-def fitted_offsets(heading_resid: torch.Tensor, speed: torch.Tensor, K: int, min_speed: float, seed: int = 0) -> torch.Tensor:
-    """``(K x T x 2)`` the k-means offsets of :func:`gsc_torch.models.human.fitting.init_modes` (walkers
-    above ``min_speed``, each weighed by its squared speed, the first centre the median) of these windows."""
-    from gsc_torch.models.human_kmeans import kmeans
+def fitted_offsets(heading_resid: torch.Tensor, speed: torch.Tensor, K: int, min_speed: float) -> torch.Tensor:
+    """``(K x T x 2)`` the offsets :func:`gsc_torch.models.human.fitting.init_modes` would place on these
+    windows (:func:`~gsc_torch.models.human.fitting.kmeans_offsets`, seed 0)."""
+    from gsc_torch.models.human.fitting import kmeans_offsets
 
-    mv = speed > min_speed
     N, T, _ = heading_resid.shape
-    if int(mv.sum()) < 2 * K:  # too few walkers in the bin to place K modes: the base mean alone
+    if int((speed > min_speed).sum()) < 2 * K:  # too few walkers in the bin to place K modes: the base mean alone
         return torch.zeros(K, T, 2, dtype=heading_resid.dtype)
-    x = (heading_resid[mv] / speed[mv, None, None]).reshape(int(mv.sum()), -1)
-    res = kmeans(x, K, fixed=x.median(0).values[None], generator=torch.Generator().manual_seed(seed), restarts=3, weights=speed[mv].pow(2))
-    return res.centres.reshape(K, T, 2)
+    return kmeans_offsets(heading_resid, speed, K, min_speed).centres.reshape(K, T, 2)
 
 
 def binned_offsets(stats, K: int, min_speed: float, bins: int) -> torch.Tensor:

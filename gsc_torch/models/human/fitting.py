@@ -27,7 +27,7 @@ import torch
 
 from ...linalg import LOG_2PI
 from ..fitting import minimize
-from ..human_kmeans import kmeans
+from ..human_kmeans import KMeansResult, kmeans
 from .model import HumanIntentModel
 
 __all__ = [
@@ -36,6 +36,7 @@ __all__ = [
     "fit_base_noise",
     "precompute",
     "init_modes",
+    "kmeans_offsets",
     "KMEANS_WEIGHTINGS",
     "mixture_nll",
     "fit_standing_regime",
@@ -138,6 +139,33 @@ KMEANS_WEIGHTINGS = ("metres", "unit_speed")
 
 
 @torch.no_grad()
+def kmeans_offsets(
+    heading_resid: torch.Tensor,
+    speed: torch.Tensor,
+    num_modes: int,
+    min_speed: float,
+    base_mode: bool = False,
+    generator: torch.Generator | None = None,
+    restarts: int = 3,
+    weighting: str = "metres",
+) -> KMeansResult:
+    """The k-means of :func:`init_modes` on windows given by their heading-frame residuals
+    ``heading_resid (N x T x 2)`` and base speeds ``speed (N,)``: the walkers above ``min_speed``,
+    per unit speed, flattened (centres ``(num_modes x 2T)``, time-major); the first centre fixed at
+    their median (zero with ``base_mode``)."""
+    if weighting not in KMEANS_WEIGHTINGS:
+        raise ValueError(f"weighting must be one of {KMEANS_WEIGHTINGS}, got {weighting!r}")
+    g = generator if generator is not None else torch.Generator().manual_seed(0)
+    mv = speed > min_speed
+    if int(mv.sum()) < num_modes:
+        raise ValueError(f"need at least {num_modes} training windows faster than min_speed={min_speed}")
+    x = (heading_resid[mv] / speed[mv, None, None]).reshape(int(mv.sum()), -1)
+    w = speed[mv].pow(2) if weighting == "metres" else None
+    first = torch.zeros_like(x[:1]) if base_mode else x.median(0).values[None]  # base_mode: the base GP's mean itself
+    return kmeans(x, num_modes, fixed=first, generator=g, restarts=restarts, weights=w)
+
+
+@torch.no_grad()
 def init_modes(
     model: HumanIntentModel,
     stats: TrainingStatistics,
@@ -155,19 +183,12 @@ def init_modes(
     what best-of-K scores (the fixed first one stays the unweighted median); the assignment (nearest centre) is the same either way. ``"unit_speed"``
     weighs every window alike (see :data:`KMEANS_WEIGHTINGS`).
     """
-    if weighting not in KMEANS_WEIGHTINGS:
-        raise ValueError(f"weighting must be one of {KMEANS_WEIGHTINGS}, got {weighting!r}")
-    g = generator if generator is not None else torch.Generator().manual_seed(0)
-    mv = stats.speed > model.min_speed
-    if int(mv.sum()) < model.num_modes:
-        raise ValueError(f"need at least {model.num_modes} training windows faster than min_speed={model.min_speed}")
     T = stats.heading_resid.shape[1]
     if T != model.horizon:
         raise ValueError(f"training futures have {T} steps, the model predicts horizon={model.horizon}")
-    x = (stats.heading_resid[mv] / stats.speed[mv, None, None]).reshape(int(mv.sum()), -1)
-    w = stats.speed[mv].pow(2) if weighting == "metres" else None
-    first = torch.zeros_like(x[:1]) if model.base_mode else x.median(0).values[None]  # base_mode: the base GP's mean itself
-    res = kmeans(x, model.num_modes, fixed=first, generator=g, restarts=restarts, weights=w)
+    res = kmeans_offsets(
+        stats.heading_resid, stats.speed, model.num_modes, model.min_speed, model.base_mode, generator, restarts, weighting
+    )
     model.offsets.copy_(res.centres.reshape(model.num_modes, T, 2))
     model.head_bias.copy_((res.counts.to(torch.float64) + 1.0).log())
     model.head_weight.zero_()
